@@ -1,0 +1,221 @@
+"""The Recursive Cascade Policy and its TorchRL actor (paper Alg. 3: one generator call per level)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule
+from tensordict.utils import NestedKey
+from torch import Tensor, nn
+
+from rcp_modules.aggregator import LatentAggregator
+from rcp_modules.decoder import WaypointDecoder
+from rcp_modules.encoders import ObservationEncoder, WaypointEncoder
+from rcp_modules.generator import RecursiveGenerator
+from rcp_modules.keys import ACTION, ACTION_CHUNK, ANCHOR, key_name
+from rcp_modules.normalize import Stats, ZScore, set_stats
+from rcp_modules.presets import RCPConfig
+from rcp_modules.tree import CascadeTree, split_segments
+from rcp_modules.validation import check_batch, check_input
+
+
+class RecursiveCascadePolicy(nn.Module):
+    """Raw observations in, raw ``action_chunk`` ``[..., k**depth, A]`` out.
+
+    Holds the observation encoder ``E_phi``, waypoint encoder ``P_psi``, generator ``G_theta``,
+    latent aggregator and waypoint decoder ``D_psi``, and the z-score statistics of every
+    low-dimensional input and of the actions. The anchor (the robot state in action space) is
+    z-scored with the action statistics when it starts the root segment; with
+    ``config.proprio_token`` it is also an observation token of its own.
+
+    ``forward`` takes tensors ordered as ``in_keys``; :class:`CascadeActor` wraps it for TensorDicts.
+    """
+
+    def __init__(
+        self,
+        config: RCPConfig,
+        action_dim: int,
+        state_shapes: Mapping[NestedKey, int] | None = None,
+        camera_shapes: Mapping[NestedKey, tuple[int, int]] | None = None,
+        anchor_key: NestedKey = ANCHOR,
+    ) -> None:
+        super().__init__()
+        state_shapes = dict(state_shapes or {})
+        camera_shapes = dict(camera_shapes or {})
+        if config.proprio_token:
+            if state_shapes.get(anchor_key, action_dim) != action_dim:
+                raise ValueError(
+                    f"the anchor {key_name(anchor_key)} lives in the action space: expected "
+                    f"{action_dim} dims, got {state_shapes[anchor_key]}"
+                )
+            state_shapes = {anchor_key: action_dim, **state_shapes}
+        self.config = config
+        self.tree = CascadeTree(config.k, config.depth)
+        self.action_dim = action_dim
+        self.anchor_key = anchor_key
+        d = config.embed_dim
+        self.observation_encoder = ObservationEncoder(
+            state_shapes,
+            camera_shapes,
+            dim=d,
+            num_heads=config.num_heads,
+            num_layers=config.encoder_layers,
+            ffn_dim=config.ffn_dim,
+            dropout=config.dropout,
+            frozen_batchnorm=config.frozen_batchnorm,
+        )
+        self.action_normalizer = ZScore(action_dim)
+        self.waypoint_encoder = WaypointEncoder(action_dim, d)
+        self.generator = RecursiveGenerator(
+            config.k,
+            config.depth,
+            d,
+            config.num_heads,
+            config.num_blocks,
+            config.ffn_dim,
+            config.dropout,
+        )
+        self.aggregator = LatentAggregator(d, config.num_heads)
+        self.decoder = WaypointDecoder(d, action_dim)
+        encoder_keys = self.observation_encoder.in_keys
+        self._anchor_input = encoder_keys.index(anchor_key) if anchor_key in encoder_keys else None
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        keys = self.observation_encoder.in_keys
+        return keys if self._anchor_input is not None else [*keys, self.anchor_key]
+
+    @property
+    def normalizers(self) -> dict[NestedKey, ZScore]:
+        """Every z-score module, by the key whose statistics it needs (``"action"`` for actions)."""
+        return {ACTION: self.action_normalizer, **self.observation_encoder.normalizers}
+
+    def set_stats(self, stats: Mapping[NestedKey, Stats]) -> None:
+        """Load training-split statistics for ``"action"`` and every low-dimensional input."""
+        set_stats(self.normalizers, stats)
+
+    def encode(self, *observations: Tensor) -> Tensor:
+        """``M = E_phi(o)``: observation tokens ``[B, T, D]`` for inputs ordered as the encoder's keys."""
+        return self.observation_encoder(*observations)
+
+    def refine(
+        self,
+        memory: Tensor,
+        level: int,
+        starts: Tensor,
+        ends: Tensor,
+        end_is_open: Tensor,
+        latents: Tensor | None,
+    ) -> tuple[Tensor, Tensor]:
+        """One batched generator call over the ``N`` segments of ``level``.
+
+        Args:
+            memory: ``[B, T, D]`` observation tokens.
+            starts, ends: ``[B, N, A]`` z-scored anchors.
+            end_is_open: ``[N]`` bool.
+            latents: ``[B, N, D]`` parent latents, or ``None`` (null token).
+
+        Returns:
+            z-scored waypoints ``[B, N, k, A]`` and the aggregated latents ``[B, N, D]``.
+        """
+        z = self.generator(
+            memory,
+            level,
+            self.waypoint_encoder(starts),
+            self.waypoint_encoder(ends),
+            end_is_open,
+            latents,
+        )  # [B, N, k, D]
+        return self.decoder(z), self.aggregator(z)
+
+    def unroll(self, memory: Tensor, anchor: Tensor, depth: int | None = None) -> list[Tensor]:
+        """Run the cascade from the z-scored anchor ``[B, A]``; z-scored waypoints of every level.
+
+        Level ``l`` gives ``[B, k**l, k, A]``; the children of a level start at its predictions.
+        """
+        depth = self._check_depth(depth)
+        k = self.config.k
+        starts = ends = anchor.unsqueeze(1)  # [B, 1, A]
+        end_is_open = self.tree.end_is_open(0).to(anchor.device)
+        latents = None
+        levels = []
+        for level in range(depth):
+            waypoints, aggregated = self.refine(memory, level, starts, ends, end_is_open, latents)
+            levels.append(waypoints)
+            starts, ends, end_is_open = split_segments(waypoints, ends, end_is_open)
+            latents = aggregated.repeat_interleave(k, dim=1)  # [B, N*k, D]
+        return levels
+
+    def _check_depth(self, depth: int | None) -> int:
+        if depth is None:
+            return self.config.depth
+        if not 1 <= depth <= self.config.depth:
+            raise ValueError(
+                f"depth must be in [1, {self.config.depth}] for a model trained with depth "
+                f"{self.config.depth}, got {depth}"
+            )
+        return depth
+
+    def prepare(self, *inputs: Tensor) -> tuple[Tensor, Tensor, torch.Size]:
+        """Check raw inputs (ordered as ``in_keys``) and encode them.
+
+        Returns the observation tokens ``[B, T, D]``, the z-scored anchor ``[B, A]`` and the
+        leading batch shape of the inputs (flattened into ``B``).
+        """
+        if len(inputs) != len(self.in_keys):
+            raise ValueError(
+                f"expected {len(self.in_keys)} inputs {self.in_keys}, got {len(inputs)}"
+            )
+        n_enc = len(self.observation_encoder.in_keys)
+        observations = inputs[:n_enc]
+        anchor = inputs[self._anchor_input] if self._anchor_input is not None else inputs[n_enc]
+        batch = self.observation_encoder.check(*observations)
+        check_input(self.anchor_key, anchor, [self.action_dim])
+        check_batch([self.in_keys[0], self.anchor_key], [batch, anchor.shape[:-1]])
+        memory = self.encode(*observations)
+        memory = memory.reshape(-1, *memory.shape[-2:])  # [B, T, D]
+        anchor = self.action_normalizer(anchor.reshape(-1, self.action_dim))  # [B, A]
+        return memory, anchor, batch
+
+    def forward(self, *inputs: Tensor, depth: int | None = None) -> Tensor:
+        """Raw action chunk ``[..., k**depth, A]``; below full depth, the coarse anchors of that level."""
+        memory, anchor, batch = self.prepare(*inputs)
+        waypoints = self.unroll(memory, anchor, depth)[-1]  # [B, N, k, A]
+        chunk = self.action_normalizer.inverse(waypoints.flatten(1, 2))  # [B, k**depth, A]
+        return chunk.reshape(*batch, *chunk.shape[1:])
+
+
+class CascadeActor(TensorDictModule):
+    """TorchRL actor around :class:`RecursiveCascadePolicy`.
+
+    ``in_keys``: the policy's observation keys (low-dimensional entries, camera images, the
+    anchor); ``out_keys``: ``["action_chunk"]`` ``[..., k**L, A]`` in env units. Wrap it in
+    :class:`torchrl.modules.MultiStepActorWrapper` to execute chunks in an env.
+    """
+
+    def __init__(self, policy: RecursiveCascadePolicy, out_key: NestedKey = ACTION_CHUNK) -> None:
+        super().__init__(policy, in_keys=policy.in_keys, out_keys=[out_key])
+
+    @property
+    def policy(self) -> RecursiveCascadePolicy:
+        return self.module
+
+    def forward(self, tensordict: TensorDictBase, *args, **kwargs) -> TensorDictBase:
+        present = set(tensordict.keys(include_nested=True, leaves_only=True))
+        missing = [key for key in self.in_keys if key not in present]
+        if missing:
+            expected = {k: self._expected_shape(k) for k in missing}
+            raise ValueError(
+                f"missing observation keys {missing} (expected shapes {expected}); "
+                f"the tensordict has {sorted(present, key=str)}"
+            )
+        return super().forward(tensordict, *args, **kwargs)
+
+    def _expected_shape(self, key: NestedKey) -> str:
+        encoder = self.policy.observation_encoder
+        if key in encoder.camera_shapes:
+            return f"[..., 3, {', '.join(map(str, encoder.camera_shapes[key]))}] uint8"
+        dim = encoder.state_shapes.get(key, self.policy.action_dim)
+        return f"[..., {dim}]"

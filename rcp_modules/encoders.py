@@ -1,0 +1,181 @@
+"""Observation encoder (paper 3.2) and waypoint encoder.
+
+The observation encoder turns low-dimensional entries and camera images into one token sequence
+``[B, T, D]``: one token per low-dimensional key (z-scored, projected, plus a key embedding),
+``h*w`` spatial tokens per camera (ResNet-18 feature map with 2D sinusoidal positions, plus a
+camera embedding), then self-attention over all of them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+import torch
+import torchvision
+from tensordict.utils import NestedKey
+from torch import Tensor, nn
+
+from rcp_modules.layers import SelfAttentionBlock, mlp
+from rcp_modules.normalize import ZScore
+from rcp_modules.validation import check_batch, check_input
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+def sinusoidal_positions_2d(height: int, width: int, dim: int) -> Tensor:
+    """``[height*width, dim]`` encodings: half the channels for rows, half for columns."""
+    if dim % 4:
+        raise ValueError(f"2D sinusoidal encodings need a dim divisible by 4, got {dim}")
+    quarter = dim // 4
+    freq = torch.exp(-math.log(10000.0) * torch.arange(quarter) / quarter)  # [D/4]
+    rows = torch.arange(height).float()[:, None] * freq  # [h, D/4]
+    cols = torch.arange(width).float()[:, None] * freq  # [w, D/4]
+    row_enc = torch.cat([rows.sin(), rows.cos()], dim=-1)[:, None].expand(height, width, dim // 2)
+    col_enc = torch.cat([cols.sin(), cols.cos()], dim=-1)[None].expand(height, width, dim // 2)
+    return torch.cat([row_enc, col_enc], dim=-1).reshape(height * width, dim)
+
+
+class StateTokenizer(nn.Module):
+    """One low-dimensional entry ``[B, F]`` to one token ``[B, D]`` (z-scored, then projected)."""
+
+    def __init__(self, in_dim: int, dim: int) -> None:
+        super().__init__()
+        self.normalizer = ZScore(in_dim)
+        self.proj = nn.Linear(in_dim, dim)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.proj(self.normalizer(x))
+
+
+def resnet18_trunk(frozen_batchnorm: bool = False) -> nn.Sequential:
+    """torchvision's ResNet-18 (no weights: nothing is downloaded) without pooling and classifier."""
+    norm = torchvision.ops.FrozenBatchNorm2d if frozen_batchnorm else None
+    resnet = torchvision.models.resnet18(weights=None, norm_layer=norm)
+    return nn.Sequential(*list(resnet.children())[:-2])
+
+
+class CameraTokenizer(nn.Module):
+    """A uint8 image ``[B, 3, H, W]`` to ``h*w`` spatial tokens ``[B, h*w, D]``."""
+
+    def __init__(
+        self, image_size: tuple[int, int], dim: int, frozen_batchnorm: bool = False
+    ) -> None:
+        super().__init__()
+        self.image_size = tuple(image_size)
+        self.backbone = resnet18_trunk(frozen_batchnorm)
+        self.proj = nn.Conv2d(512, dim, kernel_size=1)
+        with torch.no_grad():
+            h, w = self.backbone.eval()(torch.zeros(1, 3, *self.image_size)).shape[-2:]
+        self.backbone.train()
+        self.feature_size = (h, w)
+        self.register_buffer("positions", sinusoidal_positions_2d(h, w, dim), persistent=False)
+        self.register_buffer(
+            "pixel_mean", torch.tensor(IMAGENET_MEAN).view(3, 1, 1), persistent=False
+        )
+        self.register_buffer(
+            "pixel_std", torch.tensor(IMAGENET_STD).view(3, 1, 1), persistent=False
+        )
+
+    @property
+    def num_tokens(self) -> int:
+        return self.feature_size[0] * self.feature_size[1]
+
+    def forward(self, image: Tensor) -> Tensor:
+        x = (image.float() / 255.0 - self.pixel_mean) / self.pixel_std  # [B, 3, H, W]
+        features = self.proj(self.backbone(x))  # [B, D, h, w]
+        return features.flatten(2).transpose(1, 2) + self.positions  # [B, h*w, D]
+
+
+class ObservationEncoder(nn.Module):
+    """Raw observations to the token sequence ``t_obs`` ``[B, T, D]`` the generator attends to.
+
+    ``in_keys``: the keys of ``state_shapes`` (low-dimensional, float ``[..., F]``), then those
+    of ``camera_shapes`` (uint8 ``[..., 3, H, W]``); ``forward`` takes them positionally in that
+    order, with any leading batch dimensions. At least one key is needed.
+    """
+
+    def __init__(
+        self,
+        state_shapes: Mapping[NestedKey, int],
+        camera_shapes: Mapping[NestedKey, tuple[int, int]],
+        dim: int,
+        num_heads: int,
+        num_layers: int,
+        ffn_dim: int,
+        dropout: float = 0.0,
+        frozen_batchnorm: bool = False,
+    ) -> None:
+        super().__init__()
+        if not state_shapes and not camera_shapes:
+            raise ValueError("the observation encoder needs at least one state key or camera")
+        self.state_keys = list(state_shapes)
+        self.camera_keys = list(camera_shapes)
+        self.state_shapes = {k: int(v) for k, v in state_shapes.items()}
+        self.camera_shapes = {k: (int(v[0]), int(v[1])) for k, v in camera_shapes.items()}
+        self.states = nn.ModuleList(StateTokenizer(f, dim) for f in self.state_shapes.values())
+        self.cameras = nn.ModuleList(
+            CameraTokenizer(size, dim, frozen_batchnorm) for size in self.camera_shapes.values()
+        )
+        self.source_embedding = nn.Parameter(torch.randn(len(self.in_keys), dim) * 0.02)
+        self.layers = nn.ModuleList(
+            SelfAttentionBlock(dim, num_heads, ffn_dim, dropout) for _ in range(num_layers)
+        )
+        self.norm = nn.LayerNorm(dim)
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        return [*self.state_keys, *self.camera_keys]
+
+    @property
+    def normalizers(self) -> dict[NestedKey, ZScore]:
+        return {k: t.normalizer for k, t in zip(self.state_keys, self.states, strict=True)}
+
+    @property
+    def num_tokens(self) -> int:
+        return len(self.state_keys) + sum(c.num_tokens for c in self.cameras)
+
+    def check(self, *inputs: Tensor) -> torch.Size:
+        """Validate inputs (ordered as ``in_keys``); return their common batch shape."""
+        if len(inputs) != len(self.in_keys):
+            raise ValueError(
+                f"expected {len(self.in_keys)} observations {self.in_keys}, got {len(inputs)}"
+            )
+        batch_shapes = []
+        for key, x in zip(self.state_keys, inputs, strict=False):
+            check_input(key, x, [self.state_shapes[key]])
+            batch_shapes.append(x.shape[:-1])
+        for key, x in zip(self.camera_keys, inputs[len(self.state_keys) :], strict=True):
+            check_input(key, x, [3, *self.camera_shapes[key]], dtype=torch.uint8)
+            batch_shapes.append(x.shape[:-3])
+        check_batch(self.in_keys, batch_shapes)
+        return batch_shapes[0]
+
+    def forward(self, *inputs: Tensor) -> Tensor:
+        batch = self.check(*inputs)
+        states, images = inputs[: len(self.state_keys)], inputs[len(self.state_keys) :]
+        tokens = [
+            tok(x.reshape(-1, x.shape[-1])).unsqueeze(1) + emb  # [B, 1, D]
+            for tok, x, emb in zip(self.states, states, self.source_embedding, strict=False)
+        ]
+        camera_embeddings = self.source_embedding[len(self.state_keys) :]
+        tokens += [
+            cam(x.reshape(-1, *x.shape[-3:])) + emb  # [B, h*w, D]
+            for cam, x, emb in zip(self.cameras, images, camera_embeddings, strict=True)
+        ]
+        x = torch.cat(tokens, dim=1)  # [B, T, D]
+        for layer in self.layers:
+            x = layer(x)
+        return self.norm(x).reshape(*batch, x.shape[1], x.shape[2])  # [..., T, D]
+
+
+class WaypointEncoder(nn.Module):
+    """``P_psi``: a z-scored waypoint (an action) ``[..., A]`` to a token ``[..., D]``."""
+
+    def __init__(self, action_dim: int, dim: int) -> None:
+        super().__init__()
+        self.net = mlp(action_dim, dim, dim)
+
+    def forward(self, waypoint: Tensor) -> Tensor:
+        return self.net(waypoint)

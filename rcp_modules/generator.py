@@ -1,0 +1,118 @@
+"""The weight-shared recursive generator ``G_theta`` (paper 3.3, Eq. 1-3).
+
+Per segment it reads ``[level, latent, start, end, mask x (k-1)]`` (``k+3`` tokens whatever the
+horizon), runs ``N`` blocks of self-attention (within the segment), cross-attention to the
+observation tokens and a feed-forward network, and returns the ``k`` features at the start and
+mask positions. All segments of a call share one projection of the observation keys/values.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from rcp_modules.layers import FeedForward, MultiHeadAttention
+
+LEVEL, LATENT, START, END, FIRST_MASK = range(5)
+
+
+class GeneratorBlock(nn.Module):
+    """Self-attention within each segment, cross-attention to ``t_obs``, feed-forward."""
+
+    def __init__(self, dim: int, num_heads: int, ffn_dim: int, dropout: float = 0.0) -> None:
+        super().__init__()
+        self.norm_self = nn.LayerNorm(dim)
+        self.self_attn = MultiHeadAttention(dim, num_heads, dropout)
+        self.norm_cross = nn.LayerNorm(dim)
+        self.cross_attn = MultiHeadAttention(dim, num_heads, dropout)
+        self.norm_ffn = nn.LayerNorm(dim)
+        self.ffn = FeedForward(dim, ffn_dim, dropout)
+        self.drop = nn.Dropout(dropout)
+
+    def forward(self, x: Tensor, memory: Tensor) -> Tensor:
+        """``x`` ``[B, N, P, D]`` (N segments of P tokens), ``memory`` ``[B, T, D]``."""
+        b, n, p, d = x.shape
+        h = self.self_attn(self.norm_self(x).reshape(b * n, p, d))  # [B*N, P, D]
+        x = x + self.drop(h.reshape(b, n, p, d))
+        # Cross-attention treats each query on its own: all N*P queries of a batch element attend
+        # to one projection of that element's observation tokens.
+        kv = self.cross_attn.project_kv(memory)  # 2 x [B, h, T, D/h]
+        h = self.cross_attn.attend(self.norm_cross(x).reshape(b, n * p, d), kv)  # [B, N*P, D]
+        x = x + self.drop(h.reshape(b, n, p, d))
+        return x + self.drop(self.ffn(self.norm_ffn(x)))
+
+
+class RecursiveGenerator(nn.Module):
+    """``G_theta`` with its learned tokens: level embeddings, null latent, open end, mask."""
+
+    def __init__(
+        self,
+        k: int,
+        depth: int,
+        dim: int,
+        num_heads: int,
+        num_blocks: int,
+        ffn_dim: int,
+        dropout: float = 0.0,
+    ) -> None:
+        super().__init__()
+        self.k = k
+        self.depth = depth
+        self.level_embedding = nn.Embedding(depth, dim)
+        self.null_latent = nn.Parameter(torch.randn(dim) * 0.02)
+        self.open_end = nn.Parameter(torch.randn(dim) * 0.02)
+        self.mask_token = nn.Parameter(torch.randn(dim) * 0.02)
+        self.position = nn.Parameter(torch.randn(self.sequence_length, dim) * 0.02)
+        self.blocks = nn.ModuleList(
+            GeneratorBlock(dim, num_heads, ffn_dim, dropout) for _ in range(num_blocks)
+        )
+        self.norm = nn.LayerNorm(dim)
+
+    @property
+    def sequence_length(self) -> int:
+        return self.k + 3
+
+    def tokens(
+        self,
+        level: int | Tensor,
+        start: Tensor,
+        end: Tensor,
+        end_is_open: Tensor,
+        latent: Tensor | None,
+    ) -> Tensor:
+        """The input sequence ``x^l`` of every segment, ``[B, N, k+3, D]`` (paper Eq. 1)."""
+        b, n, d = start.shape
+        if isinstance(level, int):
+            level_tok = self.level_embedding.weight[level].expand(b, n, d)
+        else:
+            level_tok = self.level_embedding(level).expand(b, n, d)
+        latent = self.null_latent.expand(b, n, d) if latent is None else latent
+        end = torch.where(end_is_open.unsqueeze(-1), self.open_end, end)  # [B, N, D]
+        masks = self.mask_token.expand(b, n, self.k - 1, d)
+        fixed = torch.stack([level_tok, latent, start, end], dim=2)  # [B, N, 4, D]
+        return torch.cat([fixed, masks], dim=2) + self.position  # [B, N, k+3, D]
+
+    def forward(
+        self,
+        memory: Tensor,
+        level: int | Tensor,
+        start: Tensor,
+        end: Tensor,
+        end_is_open: Tensor,
+        latent: Tensor | None = None,
+    ) -> Tensor:
+        """The waypoint latent ``z^l`` ``[B, N, k, D]`` of ``N`` segments in one call.
+
+        Args:
+            memory: observation tokens ``[B, T, D]``.
+            level: the level of every segment (an int), or ``[B, N]`` levels.
+            start: embedded start anchors ``[B, N, D]``.
+            end: embedded end anchors ``[B, N, D]``; replaced by the open-end token where open.
+            end_is_open: bool ``[N]`` or ``[B, N]``.
+            latent: parent latents ``[B, N, D]``; ``None`` for the null token.
+        """
+        x = self.tokens(level, start, end, end_is_open, latent)
+        for block in self.blocks:
+            x = block(x, memory)
+        x = self.norm(x)
+        return torch.cat([x[:, :, START : START + 1], x[:, :, FIRST_MASK:]], dim=2)  # [B, N, k, D]
