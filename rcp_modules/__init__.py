@@ -1,0 +1,39 @@
+"""rcp: the Recursive Cascade Policy as TorchRL components."""
+
+from rcp_modules.aggregator import LatentAggregator
+from rcp_modules.cascade import CascadeActor, RecursiveCascadePolicy
+from rcp_modules.decoder import WaypointDecoder
+from rcp_modules.encoders import (
+    CameraTokenizer,
+    ObservationEncoder,
+    StateTokenizer,
+    WaypointEncoder,
+)
+from rcp_modules.generator import RecursiveGenerator
+from rcp_modules.loss import RCPLoss
+from rcp_modules.normalize import Stats, ZScore, compute_stats
+from rcp_modules.presets import PRESETS, RCPConfig, preset
+from rcp_modules.tree import CascadeTree, split_segments
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "PRESETS",
+    "CameraTokenizer",
+    "CascadeActor",
+    "CascadeTree",
+    "LatentAggregator",
+    "ObservationEncoder",
+    "RCPConfig",
+    "RCPLoss",
+    "RecursiveCascadePolicy",
+    "RecursiveGenerator",
+    "StateTokenizer",
+    "Stats",
+    "WaypointDecoder",
+    "WaypointEncoder",
+    "ZScore",
+    "compute_stats",
+    "preset",
+    "split_segments",
+]

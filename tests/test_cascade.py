@@ -4,11 +4,10 @@ from tensordict import TensorDict
 from torchrl.modules import MultiStepActorWrapper
 
 from rcp_modules.cascade import CascadeActor
-from rcp_modules.keys import ACTION_CHUNK
+from rcp_modules.keys import ACTION_CHUNK, ANCHOR
 from rcp_modules.normalize import Stats
 from rcp_modules.tree import split_segments
-
-from tests.helpers import ACTION_DIM, ANCHOR, OBJECT, observation_batch, tiny_policy
+from tests.helpers import ACTION_DIM, OBJECT, observation_batch, tiny_policy
 
 
 def encoded(policy, td):
@@ -22,12 +21,16 @@ def per_segment_unroll(policy, memory, anchor, depth):
     for level in range(depth):
         children, outputs = [], []
         for start, end, is_open, latent in segments:
-            waypoints, aggregated = policy.refine(memory, level, start, end, torch.tensor([is_open]), latent)
+            waypoints, aggregated = policy.refine(
+                memory, level, start, end, torch.tensor([is_open]), latent
+            )
             outputs.append(waypoints)  # [B, 1, k, A]
             for i in range(k):
                 last = i == k - 1
                 child_end = end if last else waypoints[:, :, i + 1]
-                children.append((waypoints[:, :, i], child_end, is_open if last else False, aggregated))
+                children.append(
+                    (waypoints[:, :, i], child_end, is_open if last else False, aggregated)
+                )
         segments = children
     return torch.cat(outputs, dim=1)  # [B, k**(depth-1), k, A]
 
@@ -47,7 +50,9 @@ def test_level_batched_equals_per_segment(k, depth):
 def test_generator_sequence_is_k_plus_3_at_every_level(k, depth, horizon):
     policy = tiny_policy(k=k, depth=depth).eval()
     shapes = []
-    policy.generator.blocks[0].register_forward_hook(lambda mod, args, out: shapes.append(tuple(args[0].shape)))
+    policy.generator.blocks[0].register_forward_hook(
+        lambda mod, args, out: shapes.append(tuple(args[0].shape))
+    )
     chunk = policy(*(observation_batch(2).get(key) for key in policy.in_keys))
     assert chunk.shape == (2, horizon, ACTION_DIM)
     assert len(shapes) == depth  # one batched generator call per level
@@ -89,8 +94,12 @@ def test_conditional_independence(level):
         changed = (a - b).abs().amax(dim=(0, 2, 3))  # [N] per segment
         inside = torch.zeros_like(changed, dtype=torch.bool)
         inside[j * width : (j + 1) * width] = True
-        assert (changed[inside] > 1e-4).all(), f"descendants at level {level + depth_below} did not change"
-        assert (changed[~inside] <= 1e-6).all(), f"non-descendants at level {level + depth_below} changed"
+        assert (changed[inside] > 1e-4).all(), (
+            f"descendants at level {level + depth_below} did not change"
+        )
+        assert (changed[~inside] <= 1e-6).all(), (
+            f"non-descendants at level {level + depth_below} changed"
+        )
 
 
 @pytest.mark.parametrize("batch", [(), (3,), (2, 3)])
@@ -100,7 +109,9 @@ def test_actor_in_tensordict_any_batch_shape(actor, batch):
     chunks = actor(td.clone())[ACTION_CHUNK]
     assert chunks.shape == (*batch, 16, ACTION_DIM)
     flat = actor(full.reshape(-1).clone())[ACTION_CHUNK]  # [6, 16, A]
-    torch.testing.assert_close(chunks.reshape(-1, 16, ACTION_DIM), flat[: chunks.reshape(-1, 16, ACTION_DIM).shape[0]])
+    torch.testing.assert_close(
+        chunks.reshape(-1, 16, ACTION_DIM), flat[: chunks.reshape(-1, 16, ACTION_DIM).shape[0]]
+    )
 
 
 def test_shallower_depth_gives_coarse_anchors(policy):

@@ -27,7 +27,9 @@ def images(batch, size=64):
 )
 def test_token_count(states, cameras, tokens):
     enc = encoder(states, cameras)
-    inputs = [torch.randn(2, d) for d in states.values()] + [images(2, hw[0]) for hw in cameras.values()]
+    inputs = [torch.randn(2, d) for d in states.values()] + [
+        images(2, hw[0]) for hw in cameras.values()
+    ]
     out = enc(*inputs)
     assert out.shape == (2, tokens, 32)
     assert enc.num_tokens == tokens
@@ -48,7 +50,9 @@ def test_state_is_z_scored_inside():
     x = torch.randn(4, 2)
     reference = enc(x)
     enc.normalizers[JOINTS].set_stats(Stats(torch.tensor([100.0, -3.0]), torch.tensor([10.0, 0.5])))
-    torch.testing.assert_close(enc(x * torch.tensor([10.0, 0.5]) + torch.tensor([100.0, -3.0])), reference)
+    torch.testing.assert_close(
+        enc(x * torch.tensor([10.0, 0.5]) + torch.tensor([100.0, -3.0])), reference
+    )
 
 
 def test_camera_tokens_carry_positions():

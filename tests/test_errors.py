@@ -15,7 +15,9 @@ CAMERA = camera_key("agentview")
 @pytest.fixture
 def camera_actor() -> CascadeActor:
     config = preset("small", embed_dim=32, num_heads=4, num_blocks=1, encoder_layers=1)
-    return CascadeActor(RecursiveCascadePolicy(config, ACTION_DIM, {OBJECT: 10}, {CAMERA: (32, 32)}).eval())
+    return CascadeActor(
+        RecursiveCascadePolicy(config, ACTION_DIM, {OBJECT: 10}, {CAMERA: (32, 32)}).eval()
+    )
 
 
 def with_image(td, image):
@@ -25,34 +27,51 @@ def with_image(td, image):
 
 def test_missing_observation_key(camera_actor):
     td = observation_batch(2)
-    with pytest.raises(ValueError, match=r"missing observation keys \[\('observation', 'agentview_image'\)\].*\[\.\.\., 3, 32, 32\] uint8"):
+    with pytest.raises(
+        ValueError,
+        match=r"missing observation keys \[\('observation', 'agentview_image'\)\].*\[\.\.\., 3, 32, 32\] uint8",
+    ):
         camera_actor(td)
     del td[OBJECT]
     td[CAMERA] = torch.zeros(2, 3, 32, 32, dtype=torch.uint8)
-    with pytest.raises(ValueError, match=r"missing observation keys \[\('observation', 'object-state'\)\].*\[\.\.\., 10\]"):
+    with pytest.raises(
+        ValueError,
+        match=r"missing observation keys \[\('observation', 'object-state'\)\].*\[\.\.\., 10\]",
+    ):
         camera_actor(td)
 
 
 @pytest.mark.parametrize(
     ("shape", "received"),
-    [((2, 32, 32, 3), r"\[2, 32, 32, 3\]"), ((2, 3, 64, 64), r"\[2, 3, 64, 64\]"), ((2, 32, 32), r"\[2, 32, 32\]")],
+    [
+        ((2, 32, 32, 3), r"\[2, 32, 32, 3\]"),
+        ((2, 3, 64, 64), r"\[2, 3, 64, 64\]"),
+        ((2, 32, 32), r"\[2, 32, 32\]"),
+    ],
 )
 def test_wrong_image_shape(camera_actor, shape, received):
     td = with_image(observation_batch(2), torch.zeros(shape, dtype=torch.uint8))
-    with pytest.raises(ValueError, match=rf"'agentview_image'\).*expected shape \[\.\.\., 3, 32, 32\], got {received}"):
+    with pytest.raises(
+        ValueError,
+        match=rf"'agentview_image'\).*expected shape \[\.\.\., 3, 32, 32\], got {received}",
+    ):
         camera_actor(td)
 
 
 def test_wrong_image_dtype(camera_actor):
     td = with_image(observation_batch(2), torch.zeros(2, 3, 32, 32))
-    with pytest.raises(ValueError, match=r"'agentview_image'\).*expected dtype torch.uint8, got torch.float32"):
+    with pytest.raises(
+        ValueError, match=r"'agentview_image'\).*expected dtype torch.uint8, got torch.float32"
+    ):
         camera_actor(td)
 
 
 def test_wrong_state_shape(actor):
     td = observation_batch(2)
     td[OBJECT] = torch.zeros(2, 9)
-    with pytest.raises(ValueError, match=r"'object-state'\).*expected shape \[\.\.\., 10\], got \[2, 9\]"):
+    with pytest.raises(
+        ValueError, match=r"'object-state'\).*expected shape \[\.\.\., 10\], got \[2, 9\]"
+    ):
         actor(td)
 
 
@@ -80,7 +99,8 @@ def test_horizon_not_power_of_k():
 
 
 @pytest.mark.parametrize(
-    ("field", "value"), [("k", 1), ("depth", 0), ("num_heads", 3), ("embed_dim", 30), ("dropout", 1.0)]
+    ("field", "value"),
+    [("k", 1), ("depth", 0), ("num_heads", 3), ("embed_dim", 30), ("dropout", 1.0)],
 )
 def test_invalid_config(field, value):
     with pytest.raises(ValueError, match=rf"RCPConfig.{field}"):

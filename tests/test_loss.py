@@ -47,7 +47,9 @@ def test_cascade_mode_reports_each_level():
     loss = RCPLoss(tiny_policy(depth=3), level_weights=[1.0, 2.0, 3.0])
     out = loss(observation_batch(4, horizon=64), mode="cascade")
     levels = torch.stack([out[f"l1_level{lv}"] for lv in range(3)])
-    torch.testing.assert_close(out["loss_cascade"].detach(), (levels * torch.tensor([1.0, 2.0, 3.0])).sum())
+    torch.testing.assert_close(
+        out["loss_cascade"].detach(), (levels * torch.tensor([1.0, 2.0, 3.0])).sum()
+    )
     assert not any(out[f"l1_level{lv}"].requires_grad for lv in range(3))
 
 
@@ -58,7 +60,9 @@ def test_padded_steps_are_masked(mode):
     td = observation_batch(4, horizon=16)
     td[ACTION_IS_PAD][:, 10:] = True
     other = td.clone()
-    other[ACTION_CHUNK][:, 10:] += 100.0  # garbage where padded (the anchors there are ends, not targets)
+    other[ACTION_CHUNK][:, 10:] += (
+        100.0  # garbage where padded (the anchors there are ends, not targets)
+    )
     torch.manual_seed(1)
     a = loss(td, mode=mode)[f"loss_{mode}"]
     torch.manual_seed(1)
@@ -92,7 +96,9 @@ def test_mode_is_drawn_with_segment_ratio():
     td = observation_batch(2, horizon=16)
     modes = ["loss_segment" in loss(td).keys() for _ in range(200)]
     assert 0.65 < sum(modes) / len(modes) < 0.95
-    assert all("loss_cascade" in RCPLoss(tiny_policy(), segment_ratio=0.0)(td).keys() for _ in range(5))
+    assert all(
+        "loss_cascade" in RCPLoss(tiny_policy(), segment_ratio=0.0)(td).keys() for _ in range(5)
+    )
 
 
 def test_loss_accepts_actor_and_lists_keys():
@@ -123,7 +129,9 @@ def test_wrong_mode_and_horizon():
     loss = RCPLoss(tiny_policy())
     with pytest.raises(ValueError, match="mode"):
         loss(observation_batch(2, horizon=16), mode="both")
-    with pytest.raises(ValueError, match=r"action_chunk.*expected shape \[B, 16, 8\].*got \[2, 10, 8\]"):
+    with pytest.raises(
+        ValueError, match=r"action_chunk.*expected shape \[B, 16, 8\].*got \[2, 10, 8\]"
+    ):
         loss(observation_batch(2, horizon=10), mode="cascade")
 
 
@@ -132,8 +140,12 @@ def smooth_trajectories(n: int = 8, horizon: int = 16) -> TensorDict:
     t = torch.arange(-1, horizon).float()
     phase = torch.rand(n, 1, 1) * 2 * torch.pi
     freq = 0.5 + torch.rand(n, 1, 1)
-    trajectory = torch.sin(0.3 * freq * t[None, :, None] + phase + 0.7 * torch.arange(ACTION_DIM))  # [n, H+1, A]
-    state = torch.cat([phase.view(n, 1).cos(), phase.view(n, 1).sin(), freq.view(n, 1), torch.randn(n, 7)], -1)
+    trajectory = torch.sin(
+        0.3 * freq * t[None, :, None] + phase + 0.7 * torch.arange(ACTION_DIM)
+    )  # [n, H+1, A]
+    state = torch.cat(
+        [phase.view(n, 1).cos(), phase.view(n, 1).sin(), freq.view(n, 1), torch.randn(n, 7)], -1
+    )
     return TensorDict(
         {
             OBSERVATION: {"object-state": state, "anchor": trajectory[:, 0]},
@@ -176,7 +188,9 @@ def test_small_preset_overfits_smooth_trajectories():
         chunk = CascadeActor(policy)(data.exclude(ACTION_CHUNK))[ACTION_CHUNK]
     actions = policy.action_normalizer
     inference_l1 = (actions(chunk) - actions(data[ACTION_CHUNK])).abs().mean().item()
-    print(f"overfit: {steps} steps in {elapsed:.1f} s; cascade L1 {cascade:.4f}, segment L1 {segment:.4f}")
+    print(
+        f"overfit: {steps} steps in {elapsed:.1f} s; cascade L1 {cascade:.4f}, segment L1 {segment:.4f}"
+    )
     assert cascade < 0.05
     assert segment < 0.05
     assert inference_l1 < 0.05

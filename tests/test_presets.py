@@ -18,7 +18,9 @@ def test_preset_matches_table_a1(name):
     config = preset(name)
     assert config.k == 4
     assert {f: getattr(config, f) for f in fields} == fields
-    policy = RecursiveCascadePolicy(config, action_dim=14, camera_shapes={camera_key("head"): (224, 224)})
+    policy = RecursiveCascadePolicy(
+        config, action_dim=14, camera_shapes={camera_key("head"): (224, 224)}
+    )
     count = sum(p.numel() for p in policy.parameters())
     assert abs(count - params) / params < 0.05, f"{name}: {count} parameters, paper {params:.0f}"
 

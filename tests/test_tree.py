@@ -56,7 +56,9 @@ def test_segment_table_weights_uniform_level_then_segment():
         assert torch.equal(table.outputs[mask], tree.output_indices(level))
 
 
-@pytest.mark.parametrize(("horizon", "k", "depth"), [(4, 4, 1), (16, 4, 2), (64, 4, 3), (8, 2, 3), (27, 3, 3)])
+@pytest.mark.parametrize(
+    ("horizon", "k", "depth"), [(4, 4, 1), (16, 4, 2), (64, 4, 3), (8, 2, 3), (27, 3, 3)]
+)
 def test_from_horizon(horizon, k, depth):
     assert CascadeTree.from_horizon(horizon, k) == CascadeTree(k, depth)
 
