@@ -1,0 +1,204 @@
+"""robosuite tasks as a TorchRL :class:`~torchrl.envs.EnvBase`.
+
+Observations follow the data contract of DESIGN.md: every low-dimensional entry robosuite
+returns, by its robosuite name, under ``"observation"``; camera images as upright uint8
+``[3, H, W]`` under ``("observation", "<camera>_image")``; the anchor (the robot state in the
+action space) under ``("observation", "anchor")``. Each step also writes ``"success"``.
+Episodes are truncated at ``horizon`` and, with ``terminate_on_success``, terminated on success.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import robosuite
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from rcp_modules.envs.action_spaces import GRIPPER_OPEN, action_space
+from rcp_modules.keys import ACTION, ANCHOR, OBSERVATION, SUCCESS
+
+IMAGE_SUFFIX = "_image"
+
+
+def make_robosuite(
+    task: str,
+    robot: str = "Panda",
+    action_space_name: str = "joint_position",
+    cameras: Sequence[str] = (),
+    image_size: int = 84,
+    horizon: int = 400,
+    control_freq: int = 20,
+    seed: int | None = None,
+    **kwargs,
+):
+    """A raw robosuite env configured for ``action_space_name`` (``suite.make`` with our defaults)."""
+    if task not in robosuite.ALL_ENVIRONMENTS:
+        raise ValueError(f"unknown robosuite task {task!r}; valid tasks: {sorted(robosuite.ALL_ENVIRONMENTS)}")
+    if robot not in robosuite.ALL_ROBOTS:
+        raise ValueError(f"unknown robot {robot!r}; valid robots: {sorted(robosuite.ALL_ROBOTS)}")
+    cameras = list(cameras)
+    return robosuite.make(
+        task,
+        robots=robot,
+        controller_configs=action_space(action_space_name).controller_config(robot),
+        has_renderer=False,
+        has_offscreen_renderer=bool(cameras),
+        use_camera_obs=bool(cameras),
+        camera_names=cameras or "agentview",
+        camera_heights=image_size,
+        camera_widths=image_size,
+        horizon=horizon,
+        control_freq=control_freq,
+        seed=seed,
+        hard_reset=False,
+        **kwargs,
+    )
+
+
+def upright(image: np.ndarray) -> np.ndarray:
+    """robosuite renders ``[H, W, 3]`` upside down: flip it and move channels first, ``[3, H, W]``."""
+    return np.ascontiguousarray(image[::-1].transpose(2, 0, 1))
+
+
+class RobosuiteEnv(EnvBase):
+    """A robosuite task, robot and action space by name, with TorchRL specs.
+
+    Args:
+        task: robosuite environment name, e.g. ``"Lift"``, ``"Stack"``, ``"PickPlaceCan"``.
+        robot: robosuite robot name (``"Panda"``).
+        action_space: ``"joint_position"`` (absolute joint targets + gripper, the default) or
+            ``"osc_delta"`` (robosuite's OSC_POSE deltas + gripper).
+        cameras: camera names to render, e.g. ``["agentview"]``; none by default.
+        image_size: square camera resolution.
+        horizon: steps before truncation.
+        seed: seed of the first reset; :meth:`set_seed` reseeds the next reset.
+        terminate_on_success: end the episode (``terminated``) at the first success.
+        **kwargs: passed to ``robosuite.make`` (e.g. ``reward_shaping=True``).
+    """
+
+    def __init__(
+        self,
+        task: str = "Lift",
+        robot: str = "Panda",
+        action_space: str = "joint_position",
+        cameras: Sequence[str] = (),
+        image_size: int = 84,
+        horizon: int = 400,
+        control_freq: int = 20,
+        seed: int | None = None,
+        terminate_on_success: bool = True,
+        device: str | torch.device = "cpu",
+        **kwargs,
+    ) -> None:
+        super().__init__(device=device, batch_size=torch.Size([]))
+        self.task, self.robot, self.horizon = task, robot, horizon
+        self.action_space_name = action_space
+        self.cameras = list(cameras)
+        self.image_size = image_size
+        self.terminate_on_success = terminate_on_success
+        self._space = globals()["action_space"](action_space)
+        self._env = make_robosuite(task, robot, action_space, cameras, image_size, horizon, control_freq, seed, **kwargs)
+        self._gripper_command = GRIPPER_OPEN
+        self._steps = 0
+        self._make_specs(self._env.reset())
+
+    @property
+    def robosuite_env(self):
+        """The wrapped robosuite env (for states, the model XML, rendering)."""
+        return self._env
+
+    def _make_specs(self, sample: dict[str, np.ndarray]) -> None:
+        entries = {}
+        for name, value in sample.items():
+            if name.endswith(IMAGE_SUFFIX):
+                if name[: -len(IMAGE_SUFFIX)] not in self.cameras:
+                    continue
+                h, w, _ = value.shape
+                entries[name] = Bounded(0, 255, shape=(3, h, w), dtype=torch.uint8, device=self.device)
+            else:
+                entries[name] = Unbounded(shape=np.shape(value), dtype=torch.float32, device=self.device)
+        anchor = self._space.anchor(sample, GRIPPER_OPEN)
+        entries[ANCHOR[1]] = Unbounded(shape=anchor.shape, dtype=torch.float32, device=self.device)
+        self.observation_spec = Composite(
+            {OBSERVATION: Composite(entries, device=self.device), SUCCESS: Categorical(2, shape=(1,), dtype=torch.bool)},
+            device=self.device,
+        )
+        low, high = self._action_bounds()
+        self.action_spec = Bounded(low, high, shape=low.shape, dtype=torch.float32, device=self.device)
+        self.reward_spec = Unbounded(shape=(1,), dtype=torch.float32, device=self.device)
+        flag = Categorical(2, shape=(1,), dtype=torch.bool, device=self.device)
+        self.full_done_spec = Composite(
+            done=flag.clone(), terminated=flag.clone(), truncated=flag.clone(), device=self.device
+        )
+
+    def _action_bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
+        low, high = self._env.action_spec
+        if self.action_space_name == "joint_position":
+            robot = self._env.robots[0]
+            joint_ids = [self._env.sim.model.joint_name2id(j) for j in robot.robot_joints]
+            ranges = self._env.sim.model.jnt_range[joint_ids]
+            low, high = low.copy(), high.copy()
+            low[: len(joint_ids)], high[: len(joint_ids)] = ranges[:, 0], ranges[:, 1]
+        return torch.as_tensor(low, dtype=torch.float32), torch.as_tensor(high, dtype=torch.float32)
+
+    def _observation(self, raw: dict[str, np.ndarray], success: bool) -> TensorDict:
+        spec = self.observation_spec[OBSERVATION]
+        obs = {}
+        for name in spec.keys():
+            if name == ANCHOR[1]:
+                value = self._space.anchor(raw, self._gripper_command)
+            elif name.endswith(IMAGE_SUFFIX):
+                value = upright(raw[name])
+            else:
+                value = np.asarray(raw[name], dtype=np.float32)
+            obs[name] = torch.as_tensor(value, device=self.device)
+        return TensorDict(
+            {OBSERVATION: obs, SUCCESS: torch.tensor([success], device=self.device)}, batch_size=[], device=self.device
+        )
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        raw = self._env.reset()
+        self._gripper_command = GRIPPER_OPEN
+        self._steps = 0
+        out = self._observation(raw, False)
+        false = torch.zeros(1, dtype=torch.bool, device=self.device)
+        out.update({"done": false, "terminated": false.clone(), "truncated": false.clone()})
+        return out
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get(ACTION).detach().cpu().numpy().astype(np.float64)
+        raw, reward, _, _ = self._env.step(action)
+        self._gripper_command = float(np.clip(action[-1], -1.0, 1.0))
+        self._steps += 1
+        success = bool(self._env._check_success())
+        terminated = success and self.terminate_on_success
+        truncated = self._steps >= self.horizon
+        out = self._observation(raw, success)
+        out.update(
+            {
+                "reward": torch.tensor([reward], dtype=torch.float32, device=self.device),
+                "done": torch.tensor([terminated or truncated], device=self.device),
+                "terminated": torch.tensor([terminated], device=self.device),
+                "truncated": torch.tensor([truncated], device=self.device),
+            }
+        )
+        return out
+
+    def _set_seed(self, seed: int | None) -> None:
+        # robosuite's placement samplers and robot-noise draws hold this Generator: reseed it in place.
+        self._env.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
+
+    def get_state(self) -> np.ndarray:
+        """The flattened MuJoCo state (robomimic's ``states``)."""
+        return np.asarray(self._env.sim.get_state().flatten())
+
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        env = getattr(self, "_env", None)
+        if env is not None:
+            env.close()
+            self._env = None
+        super().close(raise_if_closed=raise_if_closed)
