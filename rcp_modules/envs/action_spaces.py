@@ -33,6 +33,7 @@ class ActionSpace:
 
         config = copy.deepcopy(load_composite_controller_config(controller="BASIC", robot=robot))
         arm = config["body_parts"]["right"]
+        config["body_parts"] = {"right": arm}  # single-arm robots: no torso, head, base or left arm
         if self.name == "joint_position":
             config["body_parts"]["right"] = {
                 "type": "JOINT_POSITION",

@@ -22,6 +22,12 @@ from rcp_modules.envs.action_spaces import GRIPPER_OPEN, action_space
 from rcp_modules.keys import ACTION, ANCHOR, OBSERVATION, SUCCESS
 
 IMAGE_SUFFIX = "_image"
+TASK_HORIZONS = {"Lift": 300, "Stack": 400, "PickPlaceCan": 500}
+
+
+def default_horizon(task: str) -> int:
+    """Steps before truncation: generous multiples of the scripted experts' episode lengths."""
+    return TASK_HORIZONS.get(task, 500)
 
 
 def make_robosuite(
@@ -74,7 +80,7 @@ class RobosuiteEnv(EnvBase):
             ``"osc_delta"`` (robosuite's OSC_POSE deltas + gripper).
         cameras: camera names to render, e.g. ``["agentview"]``; none by default.
         image_size: square camera resolution.
-        horizon: steps before truncation.
+        horizon: steps before truncation (default: :data:`TASK_HORIZONS`, else 500).
         seed: seed of the first reset; :meth:`set_seed` reseeds the next reset.
         terminate_on_success: end the episode (``terminated``) at the first success.
         **kwargs: passed to ``robosuite.make`` (e.g. ``reward_shaping=True``).
@@ -87,7 +93,7 @@ class RobosuiteEnv(EnvBase):
         action_space: str = "joint_position",
         cameras: Sequence[str] = (),
         image_size: int = 84,
-        horizon: int = 400,
+        horizon: int | None = None,
         control_freq: int = 20,
         seed: int | None = None,
         terminate_on_success: bool = True,
@@ -95,6 +101,7 @@ class RobosuiteEnv(EnvBase):
         **kwargs,
     ) -> None:
         super().__init__(device=device, batch_size=torch.Size([]))
+        horizon = default_horizon(task) if horizon is None else horizon
         self.task, self.robot, self.horizon = task, robot, horizon
         self.action_space_name = action_space
         self.cameras = list(cameras)

@@ -1,0 +1,84 @@
+"""Replay buffers of training windows: each sample is one step's observation (with its anchor)
+and the ``H`` actions that follow it, ``"action_chunk"`` ``[H, A]``.
+
+Windows that run past an episode's end repeat its last action and flag those steps in
+``"action_is_pad"`` (TorchRL's :class:`~torchrl.envs.ActionChunkTransform` builds them, once,
+when the buffer is filled). Images stay uint8; each step is stored once.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+from torchrl.data import LazyMemmapStorage, LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
+from torchrl.envs import ActionChunkTransform
+
+from rcp_modules.data.robomimic import Episode, read_robomimic
+from rcp_modules.keys import ACTION, ACTION_CHUNK, ACTION_IS_PAD, OBSERVATION
+
+EPISODE = "episode"
+STEP = "step"
+
+
+def episode_tensordict(episode: Episode, index: int = 0) -> TensorDict:
+    """One episode as a TensorDict ``[T]``: ``"observation"`` (nested), ``"action"``, episode/step ids."""
+    n = len(episode)
+    return TensorDict(
+        {
+            OBSERVATION: {key: torch.as_tensor(value) for key, value in episode.obs.items()},
+            ACTION: torch.as_tensor(episode.actions, dtype=torch.float32),
+            EPISODE: torch.full((n,), index, dtype=torch.int64),
+            STEP: torch.arange(n),
+        },
+        batch_size=[n],
+    )
+
+
+def window_dataset(episodes: Sequence[Episode], horizon: int) -> TensorDict:
+    """Every step of every episode with its window of ``horizon`` actions: a TensorDict ``[N]``."""
+    if not episodes:
+        raise ValueError("no episodes to build windows from")
+    if horizon < 1:
+        raise ValueError(f"horizon must be >= 1, got {horizon}")
+    chunker = ActionChunkTransform(horizon, action_key=ACTION, chunk_key=ACTION_CHUNK, pad_key=ACTION_IS_PAD)
+    return torch.cat([chunker(episode_tensordict(ep, i)) for i, ep in enumerate(episodes)])
+
+
+def make_replay_buffer(
+    data: TensorDict,
+    batch_size: int,
+    storage: str = "tensor",
+    scratch_dir: str | Path | None = None,
+    device: str | torch.device = "cpu",
+) -> TensorDictReplayBuffer:
+    """A TorchRL replay buffer over ``data`` (from :func:`window_dataset`), sampling uniformly.
+
+    ``storage="tensor"`` keeps everything in memory (``LazyTensorStorage``); ``"memmap"``
+    writes it to memory-mapped files under ``scratch_dir`` (``LazyMemmapStorage``), for image
+    datasets larger than memory.
+    """
+    if storage == "tensor":
+        backend = LazyTensorStorage(len(data), device=device)
+    elif storage == "memmap":
+        backend = LazyMemmapStorage(len(data), scratch_dir=scratch_dir, device=device)
+    else:
+        raise ValueError(f"storage must be 'tensor' or 'memmap', got {storage!r}")
+    buffer = TensorDictReplayBuffer(storage=backend, sampler=RandomSampler(), batch_size=batch_size)
+    buffer.extend(data)
+    return buffer
+
+
+def load_windows(
+    path: str | Path,
+    horizon: int,
+    split: str | None = "train",
+    obs_keys: Sequence[str] | None = None,
+    action_space_name: str | None = "joint_position",
+) -> TensorDict:
+    """Read a robomimic file's ``split`` and build its windows (see :func:`window_dataset`)."""
+
+
+    return window_dataset(read_robomimic(path, obs_keys, split, action_space_name), horizon)

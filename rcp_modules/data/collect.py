@@ -1,0 +1,180 @@
+"""Collect scripted demonstrations into a robomimic HDF5 file.
+
+    python -m rcp_modules.data.collect env=Lift n=100 out=demos/lift.hdf5 [cameras=[agentview]]
+        [image_size=84] [seed=0] [workers=1] [horizon=null] [max_attempts=null]
+
+Only successful episodes are kept; attempts continue (seeds ``seed, seed+1, ...``) until ``n``
+are recorded or ``max_attempts`` (default ``2*n + 10``) is spent. Demo seeds start at ``seed``;
+evaluation uses seeds from :data:`EVAL_SEED_OFFSET` on, which demos never reach.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import sys
+from collections.abc import Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import OmegaConf
+from tqdm import tqdm
+
+from rcp_modules.data.experts import EXPERTS, make_expert
+from rcp_modules.data.robomimic import Episode, RobomimicWriter
+from rcp_modules.envs import RobosuiteEnv
+from rcp_modules.envs.robosuite_env import default_horizon
+from rcp_modules.keys import ACTION, OBSERVATION
+
+EVAL_SEED_OFFSET = 1_000_000
+
+
+@dataclass
+class CollectConfig:
+    env: str = "Lift"
+    n: int = 100
+    out: str = "demos/lift.hdf5"
+    robot: str = "Panda"
+    cameras: list[str] = field(default_factory=list)
+    image_size: int = 84
+    seed: int = 0
+    workers: int = 1
+    horizon: int | None = None
+    max_attempts: int | None = None
+    valid_fraction: float = 0.1
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        if self.env not in EXPERTS:
+            raise ValueError(f"no scripted expert for env={self.env!r}; choose one of {sorted(EXPERTS)}")
+        if self.n < 1:
+            raise ValueError(f"n must be >= 1, got {self.n}")
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers}")
+        if self.seed + 4 * self.n + 10 >= EVAL_SEED_OFFSET:
+            raise ValueError(f"demo seeds must stay below the evaluation seeds ({EVAL_SEED_OFFSET})")
+
+
+def make_env(config: CollectConfig) -> RobosuiteEnv:
+    return RobosuiteEnv(
+        config.env,
+        robot=config.robot,
+        cameras=config.cameras,
+        image_size=config.image_size,
+        horizon=config.horizon or default_horizon(config.env),
+    )
+
+
+def record_episode(env: RobosuiteEnv, seed: int) -> Episode | None:
+    """One expert episode from the seeded reset; ``None`` when it does not succeed."""
+    env.set_seed(seed)
+    start = env.reset()
+    expert = make_expert(env, np.random.default_rng(seed))
+    expert.reset()
+    states = []
+
+    def act(td):
+        states.append(env.get_state())
+        td[ACTION] = torch.as_tensor(expert.act(), dtype=torch.float32)
+        return td
+
+    rollout = env.rollout(env.horizon, act, auto_reset=False, tensordict=start, break_when_any_done=True)
+    if not rollout["next", "success"][-1].item():
+        return None
+    to_numpy = lambda td: {k: v.numpy() for k, v in td.items()}  # noqa: E731
+    return Episode(
+        obs=to_numpy(rollout[OBSERVATION]),
+        next_obs=to_numpy(rollout["next", OBSERVATION]),
+        actions=rollout[ACTION].numpy(),
+        rewards=rollout["next", "reward"].squeeze(-1).numpy(),
+        dones=rollout["next", "done"].squeeze(-1).numpy().astype(np.int64),
+        states=np.stack(states),
+        model_file=env.robosuite_env.sim.model.get_xml(),
+        attrs={"seed": seed},
+    )
+
+
+def _record_seeds(config: CollectConfig, seeds: Sequence[int]) -> list[Episode | None]:
+    env = make_env(config)
+    try:
+        return [record_episode(env, s) for s in seeds]
+    finally:
+        env.close()
+
+
+def _attempts(config: CollectConfig) -> Iterator[tuple[int, Episode | None]]:
+    """(seed, episode or None) in seed order, from one process or a pool of workers."""
+    limit = config.max_attempts or 2 * config.n + 10
+    seeds = range(config.seed, config.seed + limit)
+    if config.workers == 1:
+        env = make_env(config)
+        try:
+            for s in seeds:
+                yield s, record_episode(env, s)
+        finally:
+            env.close()
+        return
+    chunk = 4
+    batches = [list(seeds[i : i + chunk]) for i in range(0, len(seeds), chunk)]
+    with ProcessPoolExecutor(config.workers, mp_context=mp.get_context("spawn")) as pool:
+        for batch, episodes in zip(batches, pool.map(_record_seeds, [config] * len(batches), batches), strict=True):
+            yield from zip(batch, episodes, strict=True)
+
+
+def env_args(config: CollectConfig) -> dict:
+    return {
+        "env_name": config.env,
+        "type": 1,
+        "env_kwargs": {
+            "robots": [config.robot],
+            "action_space": "joint_position",
+            "cameras": list(config.cameras),
+            "image_size": config.image_size,
+            "horizon": config.horizon or default_horizon(config.env),
+            "control_freq": 20,
+        },
+        "collect": asdict(config),
+    }
+
+
+def collect(config: CollectConfig) -> Path:
+    """Record ``config.n`` successful demos and write them to ``config.out``."""
+    out = Path(config.out)
+    bar = tqdm(total=config.n, desc=f"{config.env} demos", unit="demo", disable=not config.progress)
+    attempts = 0
+    with RobomimicWriter(out, env_args(config), config.valid_fraction) as writer:
+        kept = 0
+        for _, episode in _attempts(config):
+            attempts += 1
+            if episode is not None:
+                writer.add(episode)
+                kept += 1
+                bar.update(1)
+            bar.set_postfix(attempts=attempts, success=f"{kept / attempts:.0%}")
+            if kept == config.n:
+                break
+        bar.close()
+        if kept < config.n:
+            raise RuntimeError(
+                f"only {kept} of {config.n} {config.env} demos succeeded in {attempts} attempts; "
+                "raise max_attempts or check the expert"
+            )
+    return out
+
+
+def parse_config(argv: Sequence[str]) -> CollectConfig:
+    """``key=value`` arguments (hydra style) merged over the defaults of :class:`CollectConfig`."""
+    base = OmegaConf.structured(CollectConfig)
+    return CollectConfig(**OmegaConf.to_container(OmegaConf.merge(base, OmegaConf.from_dotlist(list(argv)))))
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    config = parse_config(sys.argv[1:] if argv is None else argv)
+    path = collect(config)
+    print(f"wrote {config.n} demos to {path}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,260 @@
+"""robomimic HDF5 files: writer and reader.
+
+Layout (robomimic's): ``data`` (attrs ``total``, ``env_args`` as JSON) holding ``demo_N``
+groups (attrs ``num_samples``, ``model_file``) with ``obs/<key>``, ``next_obs/<key>``,
+``actions``, ``states``, ``rewards``, ``dones``; ``mask/train`` and ``mask/valid`` list demo names.
+Images are stored robomimic-style as uint8 ``[T, H, W, 3]``, upright; the reader returns them
+as ``[T, 3, H, W]``, the data contract's layout.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from rcp_modules.envs.action_spaces import GRIPPER_OPEN, action_space
+
+IMAGE_SUFFIX = "_image"
+ANCHOR_NAME = "anchor"
+
+
+class DatasetError(ValueError):
+    """A robomimic file that cannot be used; the message names the file, the demo and the key."""
+
+
+@dataclass
+class Episode:
+    """One demonstration: per-step arrays, all of length ``T``; images ``[T, 3, H, W]`` uint8."""
+
+    obs: dict[str, np.ndarray]
+    actions: np.ndarray
+    rewards: np.ndarray
+    dones: np.ndarray
+    states: np.ndarray | None = None
+    next_obs: dict[str, np.ndarray] | None = None
+    model_file: str | None = None
+    name: str = ""
+    attrs: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+
+def _to_file_layout(name: str, value: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(np.moveaxis(value, -3, -1)) if name.endswith(IMAGE_SUFFIX) else value
+
+
+def _from_file_layout(name: str, value: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(np.moveaxis(value, -1, -3)) if name.endswith(IMAGE_SUFFIX) else value
+
+
+class RobomimicWriter:
+    """Write episodes to a robomimic HDF5 file; the file appears at ``path`` only on :meth:`close`.
+
+    Use as a context manager. ``valid_fraction`` of the demos (the last ones) go to ``mask/valid``.
+    """
+
+    def __init__(self, path: str | os.PathLike, env_args: Mapping, valid_fraction: float = 0.1) -> None:
+        if not 0.0 <= valid_fraction < 1.0:
+            raise ValueError(f"valid_fraction must be in [0, 1), got {valid_fraction}")
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._tmp = self.path.with_name(self.path.name + ".tmp")
+        self._file = h5py.File(self._tmp, "w")
+        self._data = self._file.create_group("data")
+        self._data.attrs["env_args"] = json.dumps(dict(env_args))
+        self.valid_fraction = valid_fraction
+        self._names: list[str] = []
+        self._total = 0
+
+    def add(self, episode: Episode) -> str:
+        if len(episode) == 0:
+            raise ValueError("cannot write an empty episode")
+        name = f"demo_{len(self._names)}"
+        group = self._data.create_group(name)
+        group.attrs["num_samples"] = len(episode)
+        if episode.model_file is not None:
+            group.attrs["model_file"] = episode.model_file
+        for key, value in episode.attrs.items():
+            group.attrs[key] = value
+        for section, obs in (("obs", episode.obs), ("next_obs", episode.next_obs)):
+            if obs is None:
+                continue
+            sub = group.create_group(section)
+            for key, value in obs.items():
+                compression = {"compression": "gzip", "compression_opts": 4} if key.endswith(IMAGE_SUFFIX) else {}
+                sub.create_dataset(key, data=_to_file_layout(key, np.asarray(value)), **compression)
+        group.create_dataset("actions", data=np.asarray(episode.actions, dtype=np.float32))
+        group.create_dataset("rewards", data=np.asarray(episode.rewards, dtype=np.float32))
+        group.create_dataset("dones", data=np.asarray(episode.dones, dtype=np.int64))
+        if episode.states is not None:
+            group.create_dataset("states", data=np.asarray(episode.states, dtype=np.float64))
+        self._names.append(name)
+        self._total += len(episode)
+        return name
+
+    def close(self) -> None:
+        if self._file is None:
+            return
+        self._data.attrs["total"] = self._total
+        n_valid = int(round(len(self._names) * self.valid_fraction))
+        split = len(self._names) - n_valid
+        mask = self._file.create_group("mask")
+        mask.create_dataset("train", data=np.array(self._names[:split], dtype="S"))
+        mask.create_dataset("valid", data=np.array(self._names[split:], dtype="S"))
+        self._file.close()
+        self._file = None
+        os.replace(self._tmp, self.path)
+
+    def abort(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+        self._tmp.unlink(missing_ok=True)
+
+    def __enter__(self) -> RobomimicWriter:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+def _fail(path, demo: str | None, key: str | None, problem: str) -> DatasetError:
+    where = ", ".join(p for p in (f"demo {demo!r}" if demo else "", f"key {key!r}" if key else "") if p)
+    return DatasetError(f"{path}: {where + ': ' if where else ''}{problem}")
+
+
+def _sorted_demos(names) -> list[str]:
+    return sorted(names, key=lambda n: (len(n), n))
+
+
+def read_env_args(path: str | os.PathLike) -> dict:
+    with h5py.File(path, "r") as f:
+        if "data" not in f:
+            raise _fail(path, None, "data", "missing group 'data'")
+        raw = f["data"].attrs.get("env_args")
+        return json.loads(raw) if raw is not None else {}
+
+
+def demo_names(path: str | os.PathLike, split: str | None = None) -> list[str]:
+    """Demo names of the file, or of its ``mask/<split>`` (``"train"``, ``"valid"``)."""
+    with h5py.File(path, "r") as f:
+        if "data" not in f:
+            raise _fail(path, None, "data", "missing group 'data'")
+        if split is None:
+            return _sorted_demos(f["data"].keys())
+        if "mask" not in f or split not in f["mask"]:
+            raise _fail(path, None, f"mask/{split}", f"missing split 'mask/{split}'")
+        return [n.decode() if isinstance(n, bytes) else str(n) for n in f["mask"][split][()]]
+
+
+def read_robomimic(
+    path: str | os.PathLike,
+    obs_keys: Sequence[str] | None = None,
+    split: str | None = None,
+    action_space_name: str | None = None,
+    with_states: bool = False,
+) -> list[Episode]:
+    """Read and validate the episodes of a robomimic file.
+
+    Args:
+        path: the HDF5 file (ours or a user's robomimic dataset).
+        obs_keys: observation keys to load (``obs/<key>``); ``None`` loads them all.
+        split: ``"train"`` or ``"valid"`` to read only that mask; ``None`` reads every demo.
+        action_space_name: when the file has no ``obs/anchor``, derive it for this action space
+            (``joint_position``: joint positions + last gripper command; ``osc_delta``: zeros +
+            last gripper command). Without it, files lacking the anchor are read without one.
+        with_states: also load ``states`` (MuJoCo states, for replay).
+
+    Raises:
+        DatasetError: missing group or key, an empty demo, NaN/inf actions or observations,
+            lengths that disagree; the message names the file, the demo and the key.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(f"{path}: no such file")
+    names = demo_names(path, split)
+    episodes = []
+    with h5py.File(path, "r") as f:
+        data = f["data"]
+        for name in names:
+            if name not in data:
+                raise _fail(path, name, None, "listed in the mask but missing from 'data'")
+            episodes.append(_read_demo(path, data[name], name, obs_keys, action_space_name, with_states))
+    return episodes
+
+
+def _read_demo(path, group, name, obs_keys, action_space_name, with_states) -> Episode:
+    for key in ("obs", "actions"):
+        if key not in group:
+            raise _fail(path, name, key, f"missing {'group' if key == 'obs' else 'dataset'} {key!r}")
+    actions = np.asarray(group["actions"][()], dtype=np.float32)
+    if actions.ndim != 2 or len(actions) == 0:
+        raise _fail(path, name, "actions", f"expected a non-empty [T, A] array, got shape {list(actions.shape)}")
+    n = len(actions)
+    if not np.isfinite(actions).all():
+        step = int(np.nonzero(~np.isfinite(actions).all(axis=1))[0][0])
+        raise _fail(path, name, "actions", f"NaN or inf at step {step}")
+    declared = group.attrs.get("num_samples")
+    if declared is not None and int(declared) != n:
+        raise _fail(path, name, "num_samples", f"attribute says {int(declared)} steps, 'actions' has {n}")
+    available = list(group["obs"].keys())
+    keys = available if obs_keys is None else list(obs_keys)
+    obs = {}
+    for key in keys:
+        if key in available:
+            obs[key] = _checked(path, name, f"obs/{key}", _from_file_layout(key, group["obs"][key][()]), n)
+        elif not (key == ANCHOR_NAME and action_space_name is not None):
+            raise _fail(path, name, f"obs/{key}", f"missing observation; the demo has {sorted(available)}")
+    wants_anchor = obs_keys is None or ANCHOR_NAME in keys
+    if wants_anchor and ANCHOR_NAME not in obs and action_space_name is not None:
+        obs[ANCHOR_NAME] = derive_anchor(path, name, group["obs"], actions, action_space_name)
+    rewards = _checked(path, name, "rewards", group["rewards"][()], n) if "rewards" in group else np.zeros(n, np.float32)
+    dones = _checked(path, name, "dones", group["dones"][()], n) if "dones" in group else np.zeros(n, np.int64)
+    states = None
+    if with_states:
+        if "states" not in group:
+            raise _fail(path, name, "states", "missing dataset 'states'")
+        states = _checked(path, name, "states", group["states"][()], n)
+    model = group.attrs.get("model_file")
+    return Episode(
+        obs=obs,
+        actions=actions,
+        rewards=np.asarray(rewards, np.float32),
+        dones=np.asarray(dones, np.int64),
+        states=states,
+        model_file=model if isinstance(model, str) or model is None else model.decode(),
+        name=name,
+    )
+
+
+def _checked(path, demo, key, value, n) -> np.ndarray:
+    value = np.asarray(value)
+    if value.ndim == 0 or len(value) != n:
+        raise _fail(path, demo, key, f"has {len(value) if value.ndim else 0} steps, 'actions' has {n}")
+    if value.dtype.kind == "f" and not np.isfinite(value).all():
+        raise _fail(path, demo, key, "contains NaN or inf")
+    if value.dtype.kind == "f":
+        value = value.astype(np.float32)
+    return value
+
+
+def derive_anchor(path, demo, obs_group, actions: np.ndarray, action_space_name: str) -> np.ndarray:
+    """The anchor of a file that does not store one: the robot state + the previous gripper command."""
+    space = action_space(action_space_name)
+    previous_gripper = np.concatenate([[GRIPPER_OPEN], actions[:-1, -1]])
+    if action_space_name == "joint_position":
+        if "robot0_joint_pos" not in obs_group:
+            raise _fail(path, demo, "obs/robot0_joint_pos", "needed to derive the joint-position anchor")
+        joints = obs_group["robot0_joint_pos"][()]
+        return np.stack([space.anchor({"robot0_joint_pos": q}, g) for q, g in zip(joints, previous_gripper, strict=True)])
+    return np.stack([space.anchor({}, g) for g in previous_gripper])

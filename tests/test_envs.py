@@ -1,0 +1,133 @@
+import os
+from functools import partial
+
+import gymnasium
+import numpy as np
+import pytest
+import torch
+from robosuite.utils import camera_utils
+from torchrl.envs import ParallelEnv
+from torchrl.envs.utils import check_env_specs
+
+from rcp_modules.envs import RobosuiteEnv
+from rcp_modules.keys import ANCHOR, OBSERVATION
+
+
+@pytest.fixture(scope="module")
+def lift():
+    env = RobosuiteEnv("Lift", seed=0)
+    yield env
+    env.close()
+
+
+def test_mujoco_gl_defaults_to_egl():
+    assert os.environ["MUJOCO_GL"] == "egl"
+
+
+def test_specs_check(lift):
+    check_env_specs(lift)
+    obs = lift.observation_spec[OBSERVATION]
+    for key in ("robot0_joint_pos", "object-state", "cube_pos", "anchor"):
+        assert key in obs.keys()
+    assert lift.action_spec.shape == (8,)
+    assert obs["anchor"].shape == (8,)
+
+
+def test_joint_position_anchor_is_the_robot_state(lift):
+    td = lift.reset()
+    anchor = td[ANCHOR]
+    torch.testing.assert_close(anchor[:7], td[OBSERVATION, "robot0_joint_pos"])
+    assert anchor[7] == -1.0  # gripper open at reset
+    td["action"] = torch.cat([anchor[:7], torch.tensor([1.0])])
+    out = lift.step(td)["next"]
+    assert out[ANCHOR][7] == 1.0  # the last gripper command
+
+
+def test_osc_delta_action_space():
+    env = RobosuiteEnv("Lift", action_space="osc_delta", seed=0)
+    check_env_specs(env)
+    td = env.reset()
+    assert env.action_spec.shape == (7,)
+    torch.testing.assert_close(td[ANCHOR], torch.tensor([0.0] * 6 + [-1.0]))
+    env.close()
+
+
+def test_seeded_resets_are_reproducible(lift):
+    def reset(seed):
+        lift.set_seed(seed)
+        return lift.reset()[OBSERVATION]
+
+    a, b, c = reset(7), reset(7), reset(8)
+    for key in ("cube_pos", "robot0_joint_pos", "cube_quat"):
+        torch.testing.assert_close(a[key], b[key])
+    assert not torch.allclose(a["cube_pos"], c["cube_pos"])
+
+
+def test_success_and_truncation_flags():
+    env = RobosuiteEnv("Lift", horizon=4, seed=0)
+    rollout = env.rollout(10, break_when_any_done=True)
+    assert rollout.shape == (4,)
+    assert rollout["next", "success"].shape == (4, 1)
+    assert not rollout["next", "success"].any()
+    assert rollout["next", "truncated"][-1].item() and not rollout["next", "terminated"].any()
+    assert not rollout["next", "done"][:-1].any()
+    env.close()
+
+
+def test_parallel_env_two_workers():
+    env = ParallelEnv(2, partial(RobosuiteEnv, "Lift", horizon=50))
+    try:
+        env.set_seed(3)
+        rollout = env.rollout(3)
+        assert rollout.shape == (2, 3)
+        assert rollout["next", OBSERVATION, "anchor"].shape == (2, 3, 8)
+    finally:
+        env.close()
+
+
+def test_unknown_task_lists_valid_ones():
+    with pytest.raises(ValueError, match=r"unknown robosuite task 'Lfit'.*'Lift'.*'Stack'"):
+        RobosuiteEnv("Lfit")
+    with pytest.raises(ValueError, match=r"unknown action space 'torque'.*joint_position"):
+        RobosuiteEnv("Lift", action_space="torque")
+
+
+def test_gymnasium_loop():
+    env = gymnasium.make("rcp/Lift-v0", horizon=20)
+    obs, info = env.reset(seed=5)
+    assert obs["anchor"].shape == (8,) and info["success"] is False
+    steps = 0
+    while True:
+        obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        steps += 1
+        if terminated or truncated:
+            break
+    assert steps == 20 and truncated
+    assert env.observation_space.contains(obs)
+    env.close()
+
+
+def test_images_are_upright():
+    """The red cube lands where MuJoCo's camera projection puts it in an upright image."""
+    env = RobosuiteEnv("Lift", cameras=["agentview"], image_size=128, seed=0)
+    td = env.reset()
+    sim = env.robosuite_env.sim
+    cube_joint = env.robosuite_env.cube.joints[0]
+    placed = np.array([0.15, 0.1, td[OBSERVATION, "cube_pos"][2].item(), 1.0, 0.0, 0.0, 0.0])
+    sim.data.set_joint_qpos(cube_joint, placed)
+    sim.forward()
+    td["action"] = td[ANCHOR]
+    out = env.step(td)["next"]
+    image = out[OBSERVATION, "agentview_image"]
+    assert image.shape == (3, 128, 128) and image.dtype == torch.uint8
+    rgb = image.int()
+    red = (rgb[0] > rgb[1] + 60) & (rgb[0] > rgb[2] + 60)
+    rows, cols = torch.nonzero(red, as_tuple=True)
+    assert len(rows) > 5
+    transform = camera_utils.get_camera_transform_matrix(sim, "agentview", 128, 128)
+    cube = out[OBSERVATION, "cube_pos"].numpy()[None].astype(np.float64)
+    row, col = camera_utils.project_points_from_world_to_camera(cube, transform, 128, 128)[0]
+    assert abs(rows.float().mean().item() - row) < 5, "image is flipped vertically"
+    assert abs(cols.float().mean().item() - col) < 5
+    assert abs(row - 64) > 20, "the test cube must sit far from the image centre"
+    env.close()
