@@ -98,7 +98,7 @@ def test_gymnasium_loop():
     assert obs["anchor"].shape == (8,) and info["success"] is False
     steps = 0
     while True:
-        obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        obs, _, terminated, truncated, info = env.step(env.action_space.sample())
         steps += 1
         if terminated or truncated:
             break

@@ -43,7 +43,9 @@ def window_dataset(episodes: Sequence[Episode], horizon: int) -> TensorDict:
         raise ValueError("no episodes to build windows from")
     if horizon < 1:
         raise ValueError(f"horizon must be >= 1, got {horizon}")
-    chunker = ActionChunkTransform(horizon, action_key=ACTION, chunk_key=ACTION_CHUNK, pad_key=ACTION_IS_PAD)
+    chunker = ActionChunkTransform(
+        horizon, action_key=ACTION, chunk_key=ACTION_CHUNK, pad_key=ACTION_IS_PAD
+    )
     return torch.cat([chunker(episode_tensordict(ep, i)) for i, ep in enumerate(episodes)])
 
 
@@ -79,6 +81,5 @@ def load_windows(
     action_space_name: str | None = "joint_position",
 ) -> TensorDict:
     """Read a robomimic file's ``split`` and build its windows (see :func:`window_dataset`)."""
-
 
     return window_dataset(read_robomimic(path, obs_keys, split, action_space_name), horizon)

@@ -48,13 +48,17 @@ class CollectConfig:
 
     def __post_init__(self) -> None:
         if self.env not in EXPERTS:
-            raise ValueError(f"no scripted expert for env={self.env!r}; choose one of {sorted(EXPERTS)}")
+            raise ValueError(
+                f"no scripted expert for env={self.env!r}; choose one of {sorted(EXPERTS)}"
+            )
         if self.n < 1:
             raise ValueError(f"n must be >= 1, got {self.n}")
         if self.workers < 1:
             raise ValueError(f"workers must be >= 1, got {self.workers}")
         if self.seed + 4 * self.n + 10 >= EVAL_SEED_OFFSET:
-            raise ValueError(f"demo seeds must stay below the evaluation seeds ({EVAL_SEED_OFFSET})")
+            raise ValueError(
+                f"demo seeds must stay below the evaluation seeds ({EVAL_SEED_OFFSET})"
+            )
 
 
 def make_env(config: CollectConfig) -> RobosuiteEnv:
@@ -80,7 +84,9 @@ def record_episode(env: RobosuiteEnv, seed: int) -> Episode | None:
         td[ACTION] = torch.as_tensor(expert.act(), dtype=torch.float32)
         return td
 
-    rollout = env.rollout(env.horizon, act, auto_reset=False, tensordict=start, break_when_any_done=True)
+    rollout = env.rollout(
+        env.horizon, act, auto_reset=False, tensordict=start, break_when_any_done=True
+    )
     if not rollout["next", "success"][-1].item():
         return None
     to_numpy = lambda td: {k: v.numpy() for k, v in td.items()}  # noqa: E731
@@ -119,7 +125,9 @@ def _attempts(config: CollectConfig) -> Iterator[tuple[int, Episode | None]]:
     chunk = 4
     batches = [list(seeds[i : i + chunk]) for i in range(0, len(seeds), chunk)]
     with ProcessPoolExecutor(config.workers, mp_context=mp.get_context("spawn")) as pool:
-        for batch, episodes in zip(batches, pool.map(_record_seeds, [config] * len(batches), batches), strict=True):
+        for batch, episodes in zip(
+            batches, pool.map(_record_seeds, [config] * len(batches), batches), strict=True
+        ):
             yield from zip(batch, episodes, strict=True)
 
 
@@ -167,7 +175,9 @@ def collect(config: CollectConfig) -> Path:
 def parse_config(argv: Sequence[str]) -> CollectConfig:
     """``key=value`` arguments (hydra style) merged over the defaults of :class:`CollectConfig`."""
     base = OmegaConf.structured(CollectConfig)
-    return CollectConfig(**OmegaConf.to_container(OmegaConf.merge(base, OmegaConf.from_dotlist(list(argv)))))
+    return CollectConfig(
+        **OmegaConf.to_container(OmegaConf.merge(base, OmegaConf.from_dotlist(list(argv))))
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> None:

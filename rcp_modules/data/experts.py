@@ -44,7 +44,9 @@ class ScriptedExpert:
 
     def __init__(self, env, rng: np.random.Generator) -> None:
         if env.action_space_name != "joint_position":
-            raise ValueError(f"scripted experts act in 'joint_position', the env uses {env.action_space_name!r}")
+            raise ValueError(
+                f"scripted experts act in 'joint_position', the env uses {env.action_space_name!r}"
+            )
         self.env = env
         self.sim = env.robosuite_env.sim
         self.rng = rng
@@ -93,9 +95,13 @@ class ScriptedExpert:
         self._steps += 1
         step = error * min(1.0, self.speed / max(np.linalg.norm(error), 1e-9))
         step = step + self.rng.normal(0.0, self.noise, 3)
-        return np.concatenate([self.joint_targets(step, yaw_matrix(self.yaw) @ self.down), [wp.gripper]])
+        return np.concatenate(
+            [self.joint_targets(step, yaw_matrix(self.yaw) @ self.down), [wp.gripper]]
+        )
 
-    def joint_targets(self, dpos: np.ndarray, target_mat: np.ndarray, damping: float = 0.05) -> np.ndarray:
+    def joint_targets(
+        self, dpos: np.ndarray, target_mat: np.ndarray, damping: float = 0.05
+    ) -> np.ndarray:
         ctrl = self.controller
         dori = np.clip(orientation_error(target_mat, ctrl.ref_ori_mat), -0.1, 0.1)
         jac = ctrl.J_full  # [6, n_joints]
@@ -116,7 +122,12 @@ class LiftExpert(ScriptedExpert):
         return [
             Waypoint(lambda: self.body_pos(cube) + [0, 0, above], OPEN, tolerance=0.015),
             Waypoint(lambda: self.body_pos(cube) + [0, 0, depth], OPEN, tolerance=0.006),
-            Waypoint(lambda: self.body_pos(cube) + [0, 0, depth], CLOSE, tolerance=0.01, hold=int(self.rng.integers(6, 10))),
+            Waypoint(
+                lambda: self.body_pos(cube) + [0, 0, depth],
+                CLOSE,
+                tolerance=0.01,
+                hold=int(self.rng.integers(6, 10)),
+            ),
             Waypoint(lambda: start + [0, 0, lift], CLOSE, tolerance=0.02),
         ]
 
@@ -132,11 +143,22 @@ class StackExpert(ScriptedExpert):
         return [
             Waypoint(lambda: self.body_pos(a) + [0, 0, above], OPEN, tolerance=0.015),
             Waypoint(lambda: self.body_pos(a), OPEN, tolerance=0.006),
-            Waypoint(lambda: self.body_pos(a), CLOSE, tolerance=0.01, hold=int(self.rng.integers(6, 10))),
-            Waypoint(lambda: self.body_pos(a) * [1, 1, 0] + [0, 0, self.body_pos(b)[2] + carry], CLOSE, tolerance=0.02),
+            Waypoint(
+                lambda: self.body_pos(a), CLOSE, tolerance=0.01, hold=int(self.rng.integers(6, 10))
+            ),
+            Waypoint(
+                lambda: self.body_pos(a) * [1, 1, 0] + [0, 0, self.body_pos(b)[2] + carry],
+                CLOSE,
+                tolerance=0.02,
+            ),
             Waypoint(lambda: self.body_pos(b) + [0, 0, carry], CLOSE, tolerance=0.01),
             Waypoint(lambda: self.body_pos(b) + [0, 0, drop], CLOSE, tolerance=0.006),
-            Waypoint(lambda: self.body_pos(b) + [0, 0, drop], OPEN, tolerance=0.01, hold=int(self.rng.integers(5, 8))),
+            Waypoint(
+                lambda: self.body_pos(b) + [0, 0, drop],
+                OPEN,
+                tolerance=0.01,
+                hold=int(self.rng.integers(5, 8)),
+            ),
             Waypoint(lambda: self.body_pos(b) + [0, 0, carry], OPEN, tolerance=0.02),
         ]
 
@@ -156,11 +178,21 @@ class PickPlaceCanExpert(ScriptedExpert):
         return [
             Waypoint(lambda: self.body_pos(can) + [0, 0, above], OPEN, tolerance=0.015),
             Waypoint(lambda: self.body_pos(can) + [0, 0, 0.005], OPEN, tolerance=0.006),
-            Waypoint(lambda: self.body_pos(can) + [0, 0, 0.005], CLOSE, tolerance=0.01, hold=int(self.rng.integers(6, 10))),
+            Waypoint(
+                lambda: self.body_pos(can) + [0, 0, 0.005],
+                CLOSE,
+                tolerance=0.01,
+                hold=int(self.rng.integers(6, 10)),
+            ),
             Waypoint(lambda: self.body_pos(can) * [1, 1, 0] + [0, 0, carry], CLOSE, tolerance=0.02),
             Waypoint(lambda: goal * [1, 1, 0] + [0, 0, carry], CLOSE, tolerance=0.02),
             Waypoint(lambda: goal * [1, 1, 0] + [0, 0, release], CLOSE, tolerance=0.015),
-            Waypoint(lambda: goal * [1, 1, 0] + [0, 0, release], OPEN, tolerance=0.02, hold=int(self.rng.integers(5, 8))),
+            Waypoint(
+                lambda: goal * [1, 1, 0] + [0, 0, release],
+                OPEN,
+                tolerance=0.02,
+                hold=int(self.rng.integers(5, 8)),
+            ),
         ]
 
 
@@ -173,5 +205,7 @@ EXPERTS: dict[str, type[ScriptedExpert]] = {
 
 def make_expert(env, rng: np.random.Generator) -> ScriptedExpert:
     if env.task not in EXPERTS:
-        raise ValueError(f"no scripted expert for task {env.task!r}; experts exist for {sorted(EXPERTS)}")
+        raise ValueError(
+            f"no scripted expert for task {env.task!r}; experts exist for {sorted(EXPERTS)}"
+        )
     return EXPERTS[env.task](env, rng)

@@ -47,11 +47,15 @@ class Episode:
 
 
 def _to_file_layout(name: str, value: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(np.moveaxis(value, -3, -1)) if name.endswith(IMAGE_SUFFIX) else value
+    return (
+        np.ascontiguousarray(np.moveaxis(value, -3, -1)) if name.endswith(IMAGE_SUFFIX) else value
+    )
 
 
 def _from_file_layout(name: str, value: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(np.moveaxis(value, -1, -3)) if name.endswith(IMAGE_SUFFIX) else value
+    return (
+        np.ascontiguousarray(np.moveaxis(value, -1, -3)) if name.endswith(IMAGE_SUFFIX) else value
+    )
 
 
 class RobomimicWriter:
@@ -60,7 +64,9 @@ class RobomimicWriter:
     Use as a context manager. ``valid_fraction`` of the demos (the last ones) go to ``mask/valid``.
     """
 
-    def __init__(self, path: str | os.PathLike, env_args: Mapping, valid_fraction: float = 0.1) -> None:
+    def __init__(
+        self, path: str | os.PathLike, env_args: Mapping, valid_fraction: float = 0.1
+    ) -> None:
         if not 0.0 <= valid_fraction < 1.0:
             raise ValueError(f"valid_fraction must be in [0, 1), got {valid_fraction}")
         self.path = Path(path)
@@ -88,7 +94,11 @@ class RobomimicWriter:
                 continue
             sub = group.create_group(section)
             for key, value in obs.items():
-                compression = {"compression": "gzip", "compression_opts": 4} if key.endswith(IMAGE_SUFFIX) else {}
+                compression = (
+                    {"compression": "gzip", "compression_opts": 4}
+                    if key.endswith(IMAGE_SUFFIX)
+                    else {}
+                )
                 sub.create_dataset(key, data=_to_file_layout(key, np.asarray(value)), **compression)
         group.create_dataset("actions", data=np.asarray(episode.actions, dtype=np.float32))
         group.create_dataset("rewards", data=np.asarray(episode.rewards, dtype=np.float32))
@@ -103,7 +113,7 @@ class RobomimicWriter:
         if self._file is None:
             return
         self._data.attrs["total"] = self._total
-        n_valid = int(round(len(self._names) * self.valid_fraction))
+        n_valid = round(len(self._names) * self.valid_fraction)
         split = len(self._names) - n_valid
         mask = self._file.create_group("mask")
         mask.create_dataset("train", data=np.array(self._names[:split], dtype="S"))
@@ -129,7 +139,9 @@ class RobomimicWriter:
 
 
 def _fail(path, demo: str | None, key: str | None, problem: str) -> DatasetError:
-    where = ", ".join(p for p in (f"demo {demo!r}" if demo else "", f"key {key!r}" if key else "") if p)
+    where = ", ".join(
+        p for p in (f"demo {demo!r}" if demo else "", f"key {key!r}" if key else "") if p
+    )
     return DatasetError(f"{path}: {where + ': ' if where else ''}{problem}")
 
 
@@ -189,42 +201,65 @@ def read_robomimic(
         for name in names:
             if name not in data:
                 raise _fail(path, name, None, "listed in the mask but missing from 'data'")
-            episodes.append(_read_demo(path, data[name], name, obs_keys, action_space_name, with_states))
+            episodes.append(
+                _read_demo(path, data[name], name, obs_keys, action_space_name, with_states)
+            )
     return episodes
 
 
 def _read_demo(path, group, name, obs_keys, action_space_name, with_states) -> Episode:
     for key in ("obs", "actions"):
         if key not in group:
-            raise _fail(path, name, key, f"missing {'group' if key == 'obs' else 'dataset'} {key!r}")
+            raise _fail(
+                path, name, key, f"missing {'group' if key == 'obs' else 'dataset'} {key!r}"
+            )
     actions = np.asarray(group["actions"][()], dtype=np.float32)
     if actions.ndim != 2 or len(actions) == 0:
-        raise _fail(path, name, "actions", f"expected a non-empty [T, A] array, got shape {list(actions.shape)}")
+        raise _fail(
+            path,
+            name,
+            "actions",
+            f"expected a non-empty [T, A] array, got shape {list(actions.shape)}",
+        )
     n = len(actions)
     if not np.isfinite(actions).all():
         step = int(np.nonzero(~np.isfinite(actions).all(axis=1))[0][0])
         raise _fail(path, name, "actions", f"NaN or inf at step {step}")
     declared = group.attrs.get("num_samples")
     if declared is not None and int(declared) != n:
-        raise _fail(path, name, "num_samples", f"attribute says {int(declared)} steps, 'actions' has {n}")
+        raise _fail(
+            path, name, "num_samples", f"attribute says {int(declared)} steps, 'actions' has {n}"
+        )
     available = list(group["obs"].keys())
     keys = available if obs_keys is None else list(obs_keys)
     obs = {}
     for key in keys:
         if key in available:
-            obs[key] = _checked(path, name, f"obs/{key}", _from_file_layout(key, group["obs"][key][()]), n)
+            obs[key] = _checked(
+                path, name, f"obs/{key}", _from_file_layout(key, group["obs"][key][()]), n
+            )
         elif not (key == ANCHOR_NAME and action_space_name is not None):
-            raise _fail(path, name, f"obs/{key}", f"missing observation; the demo has {sorted(available)}")
+            raise _fail(
+                path, name, f"obs/{key}", f"missing observation; the demo has {sorted(available)}"
+            )
     wants_anchor = obs_keys is None or ANCHOR_NAME in keys
     if wants_anchor and ANCHOR_NAME not in obs and action_space_name is not None:
         obs[ANCHOR_NAME] = derive_anchor(path, name, group["obs"], actions, action_space_name)
-    rewards = _checked(path, name, "rewards", group["rewards"][()], n) if "rewards" in group else np.zeros(n, np.float32)
-    dones = _checked(path, name, "dones", group["dones"][()], n) if "dones" in group else np.zeros(n, np.int64)
+    rewards = (
+        _checked(path, name, "rewards", group["rewards"][()], n)
+        if "rewards" in group
+        else np.zeros(n, np.float32)
+    )
+    dones = (
+        _checked(path, name, "dones", group["dones"][()], n)
+        if "dones" in group
+        else np.zeros(n, np.int64)
+    )
     states = None
     if with_states:
         if "states" not in group:
             raise _fail(path, name, "states", "missing dataset 'states'")
-        states = _checked(path, name, "states", group["states"][()], n)
+        states = _checked(path, name, "states", group["states"][()], n, keep_precision=True)
     model = group.attrs.get("model_file")
     return Episode(
         obs=obs,
@@ -237,13 +272,15 @@ def _read_demo(path, group, name, obs_keys, action_space_name, with_states) -> E
     )
 
 
-def _checked(path, demo, key, value, n) -> np.ndarray:
+def _checked(path, demo, key, value, n, keep_precision: bool = False) -> np.ndarray:
     value = np.asarray(value)
     if value.ndim == 0 or len(value) != n:
-        raise _fail(path, demo, key, f"has {len(value) if value.ndim else 0} steps, 'actions' has {n}")
+        raise _fail(
+            path, demo, key, f"has {len(value) if value.ndim else 0} steps, 'actions' has {n}"
+        )
     if value.dtype.kind == "f" and not np.isfinite(value).all():
         raise _fail(path, demo, key, "contains NaN or inf")
-    if value.dtype.kind == "f":
+    if value.dtype.kind == "f" and not keep_precision:
         value = value.astype(np.float32)
     return value
 
@@ -254,7 +291,14 @@ def derive_anchor(path, demo, obs_group, actions: np.ndarray, action_space_name:
     previous_gripper = np.concatenate([[GRIPPER_OPEN], actions[:-1, -1]])
     if action_space_name == "joint_position":
         if "robot0_joint_pos" not in obs_group:
-            raise _fail(path, demo, "obs/robot0_joint_pos", "needed to derive the joint-position anchor")
+            raise _fail(
+                path, demo, "obs/robot0_joint_pos", "needed to derive the joint-position anchor"
+            )
         joints = obs_group["robot0_joint_pos"][()]
-        return np.stack([space.anchor({"robot0_joint_pos": q}, g) for q, g in zip(joints, previous_gripper, strict=True)])
+        return np.stack(
+            [
+                space.anchor({"robot0_joint_pos": q}, g)
+                for q, g in zip(joints, previous_gripper, strict=True)
+            ]
+        )
     return np.stack([space.anchor({}, g) for g in previous_gripper])

@@ -8,7 +8,7 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import robosuite  # noqa: E402, F401  (import-time notices about optional robots print here)
+import robosuite  # noqa: F401  (import-time notices about optional robots print here)
 
 logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
 

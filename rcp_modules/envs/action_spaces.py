@@ -54,7 +54,9 @@ class ActionSpace:
             }
         return config
 
-    def anchor(self, observation: Mapping[str, np.ndarray], gripper_command: float, prefix: str = "robot0_") -> np.ndarray:
+    def anchor(
+        self, observation: Mapping[str, np.ndarray], gripper_command: float, prefix: str = "robot0_"
+    ) -> np.ndarray:
         """The robot's current state in this action space."""
         if self.name == "joint_position":
             arm = np.asarray(observation[f"{prefix}joint_pos"], dtype=np.float32)
@@ -64,7 +66,9 @@ class ActionSpace:
 
 
 ACTION_SPACES = {
-    "joint_position": ActionSpace("joint_position", "absolute joint positions + gripper (the paper's)"),
+    "joint_position": ActionSpace(
+        "joint_position", "absolute joint positions + gripper (the paper's)"
+    ),
     "osc_delta": ActionSpace("osc_delta", "robosuite OSC_POSE end-effector deltas + gripper"),
 }
 

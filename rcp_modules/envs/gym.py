@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import gymnasium
 import numpy as np
 import torch
@@ -23,7 +25,7 @@ def _box(spec) -> spaces.Box:
 class RobosuiteGymEnv(gymnasium.Env):
     """:class:`RobosuiteEnv` behind the gymnasium API; observations are a dict of numpy arrays."""
 
-    metadata = {"render_modes": []}
+    metadata: ClassVar[dict] = {"render_modes": []}
 
     def __init__(self, task: str = "Lift", **kwargs) -> None:
         self.env = RobosuiteEnv(task, **kwargs)
@@ -43,7 +45,9 @@ class RobosuiteGymEnv(gymnasium.Env):
         return self._observation(td), {SUCCESS: False}
 
     def step(self, action):
-        td = TensorDict({ACTION: torch.as_tensor(np.asarray(action), dtype=torch.float32)}, batch_size=[])
+        td = TensorDict(
+            {ACTION: torch.as_tensor(np.asarray(action), dtype=torch.float32)}, batch_size=[]
+        )
         out = self.env.step(td)["next"]
         return (
             self._observation(out),

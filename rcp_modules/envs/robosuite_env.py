@@ -43,7 +43,9 @@ def make_robosuite(
 ):
     """A raw robosuite env configured for ``action_space_name`` (``suite.make`` with our defaults)."""
     if task not in robosuite.ALL_ENVIRONMENTS:
-        raise ValueError(f"unknown robosuite task {task!r}; valid tasks: {sorted(robosuite.ALL_ENVIRONMENTS)}")
+        raise ValueError(
+            f"unknown robosuite task {task!r}; valid tasks: {sorted(robosuite.ALL_ENVIRONMENTS)}"
+        )
     if robot not in robosuite.ALL_ROBOTS:
         raise ValueError(f"unknown robot {robot!r}; valid robots: {sorted(robosuite.ALL_ROBOTS)}")
     cameras = list(cameras)
@@ -108,7 +110,9 @@ class RobosuiteEnv(EnvBase):
         self.image_size = image_size
         self.terminate_on_success = terminate_on_success
         self._space = globals()["action_space"](action_space)
-        self._env = make_robosuite(task, robot, action_space, cameras, image_size, horizon, control_freq, seed, **kwargs)
+        self._env = make_robosuite(
+            task, robot, action_space, cameras, image_size, horizon, control_freq, seed, **kwargs
+        )
         self._gripper_command = GRIPPER_OPEN
         self._steps = 0
         self._make_specs(self._env.reset())
@@ -125,17 +129,26 @@ class RobosuiteEnv(EnvBase):
                 if name[: -len(IMAGE_SUFFIX)] not in self.cameras:
                     continue
                 h, w, _ = value.shape
-                entries[name] = Bounded(0, 255, shape=(3, h, w), dtype=torch.uint8, device=self.device)
+                entries[name] = Bounded(
+                    0, 255, shape=(3, h, w), dtype=torch.uint8, device=self.device
+                )
             else:
-                entries[name] = Unbounded(shape=np.shape(value), dtype=torch.float32, device=self.device)
+                entries[name] = Unbounded(
+                    shape=np.shape(value), dtype=torch.float32, device=self.device
+                )
         anchor = self._space.anchor(sample, GRIPPER_OPEN)
         entries[ANCHOR[1]] = Unbounded(shape=anchor.shape, dtype=torch.float32, device=self.device)
         self.observation_spec = Composite(
-            {OBSERVATION: Composite(entries, device=self.device), SUCCESS: Categorical(2, shape=(1,), dtype=torch.bool)},
+            {
+                OBSERVATION: Composite(entries, device=self.device),
+                SUCCESS: Categorical(2, shape=(1,), dtype=torch.bool),
+            },
             device=self.device,
         )
         low, high = self._action_bounds()
-        self.action_spec = Bounded(low, high, shape=low.shape, dtype=torch.float32, device=self.device)
+        self.action_spec = Bounded(
+            low, high, shape=low.shape, dtype=torch.float32, device=self.device
+        )
         self.reward_spec = Unbounded(shape=(1,), dtype=torch.float32, device=self.device)
         flag = Categorical(2, shape=(1,), dtype=torch.bool, device=self.device)
         self.full_done_spec = Composite(
@@ -164,7 +177,9 @@ class RobosuiteEnv(EnvBase):
                 value = np.asarray(raw[name], dtype=np.float32)
             obs[name] = torch.as_tensor(value, device=self.device)
         return TensorDict(
-            {OBSERVATION: obs, SUCCESS: torch.tensor([success], device=self.device)}, batch_size=[], device=self.device
+            {OBSERVATION: obs, SUCCESS: torch.tensor([success], device=self.device)},
+            batch_size=[],
+            device=self.device,
         )
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:

@@ -1,0 +1,69 @@
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModuleBase
+
+from rcp_modules.execution import TemporalEnsembleActor, chunk_executor, ensemble_weights
+from rcp_modules.keys import ACTION, ACTION_CHUNK
+
+
+class ScriptedChunks(TensorDictModuleBase):
+    """Chunk t is ``[10(t+1), 10(t+1)+1, ...]`` in every action dimension (per env offset)."""
+
+    in_keys = ["obs"]
+    out_keys = [ACTION_CHUNK]
+
+    def __init__(self, horizon: int) -> None:
+        super().__init__()
+        self.horizon, self.calls = horizon, 0
+
+    def forward(self, td):
+        self.calls += 1
+        base = 10.0 * self.calls + torch.arange(self.horizon, dtype=torch.float32)  # [H]
+        offset = td["obs"][..., :1]  # [*B, 1]
+        td[ACTION_CHUNK] = (base + offset).unsqueeze(-1).expand(*offset.shape[:-1], self.horizon, 2)
+        return td
+
+
+def test_hand_computed_example():
+    m = 0.5
+    actor = TemporalEnsembleActor(ScriptedChunks(3), decay=m)
+    w1, w2 = math.exp(-m), math.exp(-2 * m)
+    expected = [
+        10.0,  # only chunk 1's first action
+        (11 + 20 * w1) / (1 + w1),  # chunk 1 (oldest, weight 1), chunk 2
+        (12 + 21 * w1 + 30 * w2) / (1 + w1 + w2),
+        (22 + 31 * w1 + 40 * w2) / (1 + w1 + w2),  # chunk 1 has run out
+    ]
+    for value in expected:
+        out = actor(TensorDict({"obs": torch.zeros(1)}, []))
+        assert out[ACTION].shape == (2,)
+        assert out[ACTION][0].item() == pytest.approx(value, rel=1e-6)
+
+
+def test_weights_favour_the_oldest():
+    w = ensemble_weights(4, 0.01)
+    assert w.sum().item() == pytest.approx(1.0)
+    assert (w[:-1] > w[1:]).all()
+
+
+def test_reset_on_is_init_per_env():
+    actor = TemporalEnsembleActor(ScriptedChunks(4), decay=0.0)
+    obs = torch.tensor([[0.0], [100.0]])
+    actor(TensorDict({"obs": obs, "is_init": torch.tensor([[True], [True]])}, [2]))
+    out = actor(TensorDict({"obs": obs, "is_init": torch.tensor([[False], [True]])}, [2]))
+    # env 0 averages chunk 1 step 1 (11) and chunk 2 step 0 (20); env 1 restarted: chunk 2 only
+    torch.testing.assert_close(out[ACTION][:, 0], torch.tensor([15.5, 120.0]))
+
+
+def test_chunk_executor_replays_the_chunk():
+    executor = chunk_executor(ScriptedChunks(4), horizon=4)
+    td = TensorDict({"obs": torch.zeros(1, 1), "is_init": torch.tensor([[True]])}, [1])
+    actions = []
+    for _ in range(5):
+        td = executor(td)  # the wrapper keeps its cache in the tensordict, as in a rollout
+        actions.append(td[ACTION][0, 0].item())
+        td["is_init"] = torch.tensor([[False]])
+    assert actions == [10.0, 11.0, 12.0, 13.0, 20.0]

@@ -1,0 +1,65 @@
+import numpy as np
+import pytest
+import torch
+
+from rcp_modules.data.collect import CollectConfig, main, make_env, record_episode
+from rcp_modules.data.robomimic import read_robomimic
+from rcp_modules.envs import RobosuiteEnv
+from rcp_modules.keys import ACTION
+
+
+def replay(env: RobosuiteEnv, states: np.ndarray, actions: np.ndarray) -> bool:
+    """Execute recorded actions from the recorded initial MuJoCo state; did the task succeed?"""
+    td = env.reset()
+    sim = env.robosuite_env.sim
+    sim.set_state_from_flattened(states[0])
+    sim.forward()
+    for action in actions:
+        td[ACTION] = torch.as_tensor(action)
+        td = env.step(td)["next"]
+        if td["success"].item():
+            return True
+    return False
+
+
+@pytest.mark.parametrize("task", ["Lift", "Stack", "PickPlaceCan"])
+def test_expert_succeeds_and_its_demos_replay(task):
+    env = make_env(CollectConfig(env=task, n=1))
+    seeds = [11, 12, 13]
+    episodes = [record_episode(env, seed) for seed in seeds]
+    assert all(ep is not None for ep in episodes), f"{task} expert failed a seeded episode"
+    assert (
+        len({len(ep) for ep in episodes} | {round(float(ep.actions.sum()), 3) for ep in episodes})
+        > 1
+    )
+    for ep in episodes:
+        assert ep.dones[-1] == 1
+        assert replay(env, ep.states, ep.actions), f"{task}: replaying recorded actions failed"
+    env.close()
+
+
+def test_collect_cli_writes_only_successes(tmp_path):
+    out = tmp_path / "lift.hdf5"
+    main(["env=Lift", "n=3", f"out={out}", "progress=false", "valid_fraction=0.34"])
+    episodes = read_robomimic(out)
+    assert len(episodes) == 3
+    assert all(ep.dones[-1] == 1 for ep in episodes)
+    assert len(read_robomimic(out, split="valid")) == 1
+    assert "anchor" in episodes[0].obs
+
+
+def test_collect_cli_with_camera(tmp_path):
+    out = tmp_path / "lift_rgb.hdf5"
+    main(
+        ["env=Lift", "n=1", f"out={out}", "progress=false", "cameras=[agentview]", "image_size=32"]
+    )
+    (ep,) = read_robomimic(out)
+    assert ep.obs["agentview_image"].shape[1:] == (3, 32, 32)
+    assert ep.obs["agentview_image"].dtype == np.uint8
+
+
+def test_collect_rejects_bad_config():
+    with pytest.raises(ValueError, match=r"no scripted expert for env='Door'.*'Lift'"):
+        CollectConfig(env="Door")
+    with pytest.raises(ValueError, match="n must be"):
+        CollectConfig(n=0)

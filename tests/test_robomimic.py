@@ -1,0 +1,165 @@
+import h5py
+import numpy as np
+import pytest
+
+from rcp_modules.data.robomimic import (
+    DatasetError,
+    Episode,
+    RobomimicWriter,
+    demo_names,
+    read_env_args,
+    read_robomimic,
+)
+
+
+def episode(n=5, image=True, seed=0) -> Episode:
+    rng = np.random.default_rng(seed)
+    obs = {
+        "robot0_joint_pos": rng.normal(size=(n, 7)).astype(np.float32),
+        "object-state": rng.normal(size=(n, 10)).astype(np.float32),
+    }
+    if image:
+        obs["agentview_image"] = rng.integers(0, 256, (n, 3, 8, 6), dtype=np.uint8)
+    actions = rng.uniform(-1, 1, (n, 8)).astype(np.float32)
+    return Episode(
+        obs=obs,
+        next_obs={k: v.copy() for k, v in obs.items()},
+        actions=actions,
+        rewards=np.zeros(n, np.float32),
+        dones=(np.arange(n) == n - 1).astype(np.int64),
+        states=rng.normal(size=(n, 20)),
+        model_file="<mujoco/>",
+    )
+
+
+def write(path, episodes, valid_fraction=0.25):
+    with RobomimicWriter(path, {"env_name": "Lift", "type": 1}, valid_fraction) as writer:
+        for ep in episodes:
+            writer.add(ep)
+    return path
+
+
+def test_round_trip(tmp_path):
+    episodes = [episode(5 + i, seed=i) for i in range(4)]
+    path = write(tmp_path / "demos.hdf5", episodes)
+    with h5py.File(path) as f:
+        assert f["data"].attrs["total"] == sum(len(e) for e in episodes)
+        assert f["data/demo_0"].attrs["num_samples"] == 5
+        assert f["data/demo_0/obs/agentview_image"].shape == (5, 8, 6, 3)  # robomimic: HWC on disk
+        assert f["data/demo_0"].attrs["model_file"] == "<mujoco/>"
+        for key in ("obs", "next_obs", "actions", "states", "rewards", "dones"):
+            assert key in f["data/demo_3"]
+    assert read_env_args(path)["env_name"] == "Lift"
+    assert demo_names(path, "train") == ["demo_0", "demo_1", "demo_2"]
+    assert demo_names(path, "valid") == ["demo_3"]
+    loaded = read_robomimic(path, with_states=True)
+    for original, back in zip(episodes, loaded, strict=True):
+        for key, value in original.obs.items():
+            np.testing.assert_array_equal(back.obs[key], value)
+        np.testing.assert_array_equal(back.actions, original.actions)
+        np.testing.assert_array_equal(back.states, original.states)
+        np.testing.assert_array_equal(back.dones, original.dones)
+    assert [e.name for e in read_robomimic(path, split="valid")] == ["demo_3"]
+
+
+def test_selected_keys_and_derived_anchor(tmp_path):
+    path = write(tmp_path / "demos.hdf5", [episode(4, image=False)])
+    (ep,) = read_robomimic(
+        path, obs_keys=["robot0_joint_pos", "anchor"], action_space_name="joint_position"
+    )
+    assert sorted(ep.obs) == ["anchor", "robot0_joint_pos"]
+    np.testing.assert_array_equal(ep.obs["anchor"][:, :7], ep.obs["robot0_joint_pos"])
+    np.testing.assert_array_equal(ep.obs["anchor"][:, 7], np.r_[-1.0, ep.actions[:-1, 7]])
+    (osc,) = read_robomimic(path, obs_keys=["anchor"], action_space_name="osc_delta")
+    np.testing.assert_array_equal(osc.obs["anchor"][:, :6], 0.0)
+
+
+def test_writer_publishes_only_complete_files(tmp_path):
+    path = tmp_path / "demos.hdf5"
+    with pytest.raises(RuntimeError), RobomimicWriter(path, {}) as writer:
+        writer.add(episode())
+        raise RuntimeError("crash while collecting")
+    assert not path.exists()
+    assert not list(tmp_path.iterdir())
+
+
+def corrupt(path, edit):
+    with h5py.File(path, "a") as f:
+        edit(f)
+    return path
+
+
+@pytest.mark.parametrize(
+    ("edit", "match"),
+    [
+        (lambda f: f.move("data", "other"), r"missing group 'data'"),
+        (
+            lambda f: f.__delitem__("data/demo_1/obs"),
+            r"demo 'demo_1', key 'obs': missing group 'obs'",
+        ),
+        (
+            lambda f: f.__delitem__("data/demo_1/actions"),
+            r"demo 'demo_1', key 'actions': missing dataset",
+        ),
+        (
+            lambda f: f["data/demo_1/actions"].__setitem__((2, 3), np.nan),
+            r"demo 'demo_1', key 'actions': NaN or inf at step 2",
+        ),
+        (
+            lambda f: f["data/demo_0/actions"].__setitem__((4, 0), np.inf),
+            r"demo 'demo_0', key 'actions': NaN or inf at step 4",
+        ),
+        (
+            lambda f: f["data/demo_1/obs/object-state"].__setitem__((0, 0), np.nan),
+            r"demo 'demo_1', key 'obs/object-state': contains NaN",
+        ),
+        (
+            lambda f: (
+                f.__delitem__("data/demo_1/actions"),
+                f.create_dataset("data/demo_1/actions", shape=(0, 8), dtype="f4"),
+            ),
+            r"demo 'demo_1', key 'actions': expected a non-empty",
+        ),
+        (
+            lambda f: (
+                f.__delitem__("data/demo_1/obs/object-state"),
+                f.create_dataset("data/demo_1/obs/object-state", data=np.zeros((3, 10), "f4")),
+            ),
+            r"demo 'demo_1', key 'obs/object-state': has 3 steps, 'actions' has 6",
+        ),
+        (
+            lambda f: f["data/demo_0"].attrs.__setitem__("num_samples", 9),
+            r"demo 'demo_0', key 'num_samples'",
+        ),
+        (lambda f: f.__delitem__("mask"), r"missing split 'mask/train'"),
+    ],
+)
+def test_invalid_files_name_file_demo_and_key(tmp_path, edit, match):
+    path = corrupt(
+        write(tmp_path / "bad.hdf5", [episode(5), episode(6, seed=1)], valid_fraction=0.0), edit
+    )
+    with pytest.raises(DatasetError, match=match) as info:
+        read_robomimic(path, split="train")
+    assert str(path) in str(info.value)
+
+
+def test_missing_observation_key_lists_available(tmp_path):
+    path = write(tmp_path / "demos.hdf5", [episode(3, image=False)])
+    with pytest.raises(
+        DatasetError,
+        match=r"key 'obs/cube_pos': missing observation; the demo has \['object-state', 'robot0_joint_pos'\]",
+    ):
+        read_robomimic(path, obs_keys=["cube_pos"])
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(DatasetError, match="no such file"):
+        read_robomimic(tmp_path / "nope.hdf5")
+
+
+def test_cannot_write_empty_episode(tmp_path):
+    with (
+        RobomimicWriter(tmp_path / "x.hdf5", {}) as writer,
+        pytest.raises(ValueError, match="empty"),
+    ):
+        writer.add(episode(0, image=False))
