@@ -88,6 +88,8 @@ class TemporalEnsembleActor(TensorDictModuleBase):
         return (weights.unsqueeze(-1) * current).sum(-2)
 
 
-def chunk_executor(actor: TensorDictModuleBase, horizon: int, replan_every: int | None = None) -> MultiStepActorWrapper:
+def chunk_executor(
+    actor: TensorDictModuleBase, horizon: int, replan_every: int | None = None
+) -> MultiStepActorWrapper:
     """Open-loop (``replan_every=None``: execute the whole chunk) or receding-horizon execution."""
     return MultiStepActorWrapper(actor, n_steps=horizon, replan_interval=replan_every)

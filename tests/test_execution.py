@@ -12,11 +12,9 @@ from rcp_modules.keys import ACTION, ACTION_CHUNK
 class ScriptedChunks(TensorDictModuleBase):
     """Chunk t is ``[10(t+1), 10(t+1)+1, ...]`` in every action dimension (per env offset)."""
 
-    in_keys = ["obs"]
-    out_keys = [ACTION_CHUNK]
-
     def __init__(self, horizon: int) -> None:
         super().__init__()
+        self.in_keys, self.out_keys = ["obs"], [ACTION_CHUNK]
         self.horizon, self.calls = horizon, 0
 
     def forward(self, td):
