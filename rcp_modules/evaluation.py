@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import torch
 from tensordict.nn import TensorDictModuleBase
@@ -12,7 +13,7 @@ from tqdm import tqdm
 
 from rcp_modules.envs import RobosuiteEnv
 from rcp_modules.execution import TemporalEnsembleActor, chunk_executor
-from rcp_modules.keys import SUCCESS
+from rcp_modules.keys import OBSERVATION, SUCCESS
 
 EXECUTIONS = ("ensemble", "open_loop", "receding")
 
@@ -73,16 +74,32 @@ def executor(
     raise ValueError(f"execution must be one of {EXECUTIONS}, got {execution!r}")
 
 
+def save_video(frames: torch.Tensor, path: Path, fps: int = 20) -> Path:
+    """uint8 frames ``[T, 3, H, W]`` to an mp4 (imageio's ffmpeg)."""
+    import imageio.v2 as imageio
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    imageio.mimwrite(path, frames.permute(0, 2, 3, 1).numpy(), fps=fps, macro_block_size=1)
+    return path
+
+
 def run_episodes(
     make_env: Callable[[], RobosuiteEnv],
     make_actor: Callable[[], TensorDictModuleBase],
     seeds: Sequence[int],
     progress: bool = True,
+    video_dir: Path | None = None,
+    video_episodes: int = 3,
 ) -> tuple[list[bool], list[int]]:
-    """Run one episode per seed; returns per-episode success and length."""
+    """Run one episode per seed; returns per-episode success and length.
+
+    With ``video_dir`` and a rendered camera, the first ``video_episodes`` episodes are saved as
+    ``<video_dir>/episode_<seed>.mp4`` (the first camera's observation frames).
+    """
     from torchrl.envs import InitTracker, TransformedEnv
 
     env = TransformedEnv(make_env(), InitTracker())
+    camera = f"{env.base_env.cameras[0]}_image" if env.base_env.cameras else None
     actor = make_actor()
     successes, lengths = [], []
     try:
@@ -94,6 +111,117 @@ def run_episodes(
                 rollout = env.rollout(env.base_env.horizon, actor, break_when_any_done=True)
                 successes.append(bool(rollout["next", SUCCESS].any()))
                 lengths.append(rollout.shape[0])
+                if (
+                    video_dir is not None
+                    and camera is not None
+                    and len(successes) <= video_episodes
+                ):
+                    frames = torch.cat(
+                        [rollout[OBSERVATION, camera], rollout["next", OBSERVATION, camera][-1:]]
+                    )
+                    save_video(frames, Path(video_dir) / f"episode_{seed}.mp4")
     finally:
         env.close()
     return successes, lengths
+
+
+@dataclass
+class EvalConfig:
+    episodes: int = 50
+    seed_offset: int = 1_000_000
+    execution: str = "ensemble"
+    decay: float = 0.01
+    replan_every: int = 8
+    workers: int = 1
+    video: bool = False
+    video_episodes: int = 3
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ValueError(f"eval.episodes must be >= 1, got {self.episodes}")
+        if self.workers < 1 or self.workers > self.episodes:
+            raise ValueError(
+                f"eval.workers must be in [1, eval.episodes={self.episodes}], got {self.workers}"
+            )
+        if self.execution not in EXECUTIONS:
+            raise ValueError(f"eval.execution must be one of {EXECUTIONS}, got {self.execution!r}")
+
+    @property
+    def seeds(self) -> list[int]:
+        return [self.seed_offset + i for i in range(self.episodes)]
+
+
+def _policy_episodes(
+    spec: dict,
+    state_dict: dict,
+    env_kwargs: dict,
+    config: EvalConfig,
+    seeds,
+    progress,
+    video_dir=None,
+) -> tuple:
+    from rcp_modules.cascade import CascadeActor
+    from rcp_modules.training import PolicySpec
+
+    spec = PolicySpec(**spec)
+    policy = spec.build()
+    policy.load_state_dict(state_dict)
+    policy.eval()
+    horizon = policy.tree.horizon
+
+    def make_actor():
+        return executor(
+            CascadeActor(policy), config.execution, horizon, config.decay, config.replan_every
+        )
+
+    video_dir = video_dir if config.video else None
+    return run_episodes(
+        lambda: RobosuiteEnv(**env_kwargs),
+        make_actor,
+        seeds,
+        progress,
+        video_dir,
+        config.video_episodes,
+    )
+
+
+def _worker(args) -> tuple:
+    torch.set_num_threads(1)
+    spec, state_dict, env_kwargs, config, seeds, video_dir = args
+    return _policy_episodes(spec, state_dict, env_kwargs, config, seeds, False, video_dir)
+
+
+def evaluate_policy(
+    spec: dict,
+    state_dict: dict,
+    env_kwargs: dict,
+    config: EvalConfig,
+    progress: bool = True,
+    video_dir: Path | None = None,
+) -> EvalResult:
+    """Evaluate a trained policy on ``config.seeds``, in ``config.workers`` processes.
+
+    Worker ``i`` runs seeds ``i, i + workers, ...``; results are put back in seed order.
+    """
+    seeds = config.seeds
+    if config.workers == 1:
+        successes, lengths = _policy_episodes(
+            spec, state_dict, env_kwargs, config, seeds, progress, video_dir
+        )
+        return EvalResult.from_episodes(seeds, successes, lengths)
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    chunks = [seeds[i :: config.workers] for i in range(config.workers)]
+    jobs = [
+        (spec, state_dict, env_kwargs, config, chunk, video_dir if i == 0 else None)
+        for i, chunk in enumerate(chunks)
+    ]
+    with ProcessPoolExecutor(config.workers, mp_context=mp.get_context("spawn")) as pool:
+        parts = list(pool.map(_worker, jobs))
+    by_seed = {}
+    for chunk, (successes, lengths) in zip(chunks, parts, strict=True):
+        by_seed.update({s: (ok, n) for s, ok, n in zip(chunk, successes, lengths, strict=True)})
+    return EvalResult.from_episodes(
+        seeds, [by_seed[s][0] for s in seeds], [by_seed[s][1] for s in seeds]
+    )

@@ -65,3 +65,28 @@ def test_chunk_executor_replays_the_chunk():
         actions.append(td[ACTION][0, 0].item())
         td["is_init"] = torch.tensor([[False]])
     assert actions == [10.0, 11.0, 12.0, 13.0, 20.0]
+
+
+def test_run_episodes_saves_videos_of_camera_frames(tmp_path):
+    import imageio.v2 as imageio
+    from tensordict.nn import TensorDictModule
+
+    from rcp_modules.envs import RobosuiteEnv
+    from rcp_modules.evaluation import run_episodes
+    from rcp_modules.keys import ANCHOR
+
+    hold = TensorDictModule(
+        lambda anchor: anchor.unsqueeze(-2).expand(4, -1), in_keys=[ANCHOR], out_keys=[ACTION_CHUNK]
+    )
+    successes, lengths = run_episodes(
+        lambda: RobosuiteEnv("Lift", cameras=["agentview"], image_size=32, horizon=5),
+        lambda: TemporalEnsembleActor(hold),
+        seeds=[1_000_000, 1_000_001],
+        progress=False,
+        video_dir=tmp_path,
+        video_episodes=1,
+    )
+    assert successes == [False, False] and lengths == [5, 5]
+    assert [p.name for p in tmp_path.iterdir()] == ["episode_1000000.mp4"]
+    frames = imageio.mimread(tmp_path / "episode_1000000.mp4")
+    assert len(frames) == 6 and frames[0].shape == (32, 32, 3)

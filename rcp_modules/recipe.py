@@ -1,0 +1,206 @@
+"""The behaviour-cloning recipe behind ``recipes/bc_rcp.py``: demos, training, evaluation, outputs."""
+
+from __future__ import annotations
+
+import csv
+import json
+import random
+import time
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from rcp_modules.data.buffer import load_windows, make_replay_buffer
+from rcp_modules.data.collect import CollectConfig, collect
+from rcp_modules.data.robomimic import demo_names
+from rcp_modules.evaluation import EvalConfig, evaluate_policy
+from rcp_modules.presets import preset
+from rcp_modules.training import PolicySpec, TrainConfig, Trainer, fit_normalization
+
+TRAIN_KEYS = {f for f in TrainConfig.__dataclass_fields__}
+EVAL_KEYS = {f for f in EvalConfig.__dataclass_fields__}
+
+
+class MetricsLog:
+    """Scalars to a TorchRL logger (CSV or wandb) and to one wide ``metrics.csv``."""
+
+    def __init__(self, out_dir: Path, backend: str, project: str) -> None:
+        from torchrl.record.loggers import get_logger
+
+        if backend not in ("csv", "wandb"):
+            raise ValueError(f"logger.backend must be 'csv' or 'wandb', got {backend!r}")
+        kwargs = (
+            {"wandb_kwargs": {"project": project, "mode": "offline", "dir": str(out_dir)}}
+            if backend == "wandb"
+            else {}
+        )
+        self.logger = get_logger(
+            backend, logger_name=str(out_dir / "logs"), experiment_name="rcp", **kwargs
+        )
+        self.rows: dict[int, dict[str, float]] = defaultdict(dict)
+        self.path = out_dir / "metrics.csv"
+
+    def __call__(self, name: str, value: float, step: int) -> None:
+        self.logger.log_scalar(name, value, step=step)
+        self.rows[step][name] = value
+
+    def write(self) -> None:
+        names = sorted({n for row in self.rows.values() for n in row})
+        with open(self.path, "w", newline="") as f:
+            writer = csv.writer(f)
+            writer.writerow(["step", *names])
+            for step in sorted(self.rows):
+                writer.writerow([step, *(self.rows[step].get(n, "") for n in names)])
+
+
+def demo_file(cfg: DictConfig) -> Path:
+    """The demos to train on: ``data.path``, or scripted demos cached by task, count and cameras."""
+    if cfg.data.path:
+        return Path(cfg.data.path)
+    cams = "-".join(cfg.obs.cameras) or "state"
+    size = f"_{cfg.obs.image_size}px" if cfg.obs.cameras else ""
+    return (
+        Path(cfg.data.cache_dir)
+        / f"{cfg.env.name}_{cfg.data.n_demos}_{cams}{size}_seed{cfg.data.seed}.hdf5"
+    )
+
+
+def ensure_demos(cfg: DictConfig, progress: bool) -> Path:
+    path = demo_file(cfg)
+    if cfg.data.path and not path.is_file():
+        raise FileNotFoundError(f"data.path={path} does not exist")
+    if not path.is_file():
+        collect(
+            CollectConfig(
+                env=cfg.env.name,
+                n=cfg.data.n_demos,
+                out=str(path),
+                robot=cfg.env.robot,
+                cameras=list(cfg.obs.cameras),
+                image_size=cfg.obs.image_size,
+                seed=cfg.data.seed,
+                workers=cfg.data.workers,
+                horizon=cfg.env.horizon,
+                valid_fraction=cfg.data.valid_fraction,
+                progress=progress,
+            )
+        )
+    return path
+
+
+def observation_names(cfg: DictConfig) -> tuple[list[str], list[str]]:
+    state = list(cfg.env.proprio_keys) + (list(cfg.env.object_keys) if cfg.obs.object_state else [])
+    return state, [f"{camera}_image" for camera in cfg.obs.cameras]
+
+
+def save_training_curve(metrics: MetricsLog, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name in ("train/loss_segment", "train/loss_cascade", "valid/l1_cascade"):
+        points = [(s, r[name]) for s, r in sorted(metrics.rows.items()) if name in r]
+        if points:
+            ax.plot(
+                *zip(*points, strict=True),
+                label=name,
+                marker="o" if name.startswith("valid") else None,
+            )
+    ax.set_xlabel("step")
+    ax.set_ylabel("L1 (z-scored actions)")
+    ax.set_yscale("log")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
+    """Generate or reuse demos, train, evaluate; write the outputs and return ``results.json``'s content."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    progress = bool(cfg.get("progress", True))
+    train_cfg = TrainConfig(
+        **{k: v for k, v in OmegaConf.to_container(cfg.train).items() if k in TRAIN_KEYS}
+    )
+    eval_cfg = EvalConfig(
+        **{k: v for k, v in OmegaConf.to_container(cfg.eval).items() if k in EVAL_KEYS}
+    )
+    model_cfg = preset(cfg.model.preset, **OmegaConf.to_container(cfg.model.overrides))
+    random.seed(cfg.seed)
+    np.random.seed(cfg.seed)
+    torch.manual_seed(cfg.seed)
+
+    path = ensure_demos(cfg, progress)
+    state, cameras = observation_names(cfg)
+    keys = [*state, *cameras, "anchor"]
+    windows = lambda split: load_windows(path, model_cfg.horizon, split, keys, cfg.env.action_space)  # noqa: E731
+    train = windows("train")
+    valid = windows("valid") if demo_names(path, "valid") else None
+    spec = PolicySpec.from_data(model_cfg, train, state, cameras)
+    metrics = MetricsLog(out_dir, cfg.logger.backend, cfg.logger.project)
+    trainer = Trainer(
+        spec,
+        train_cfg,
+        make_replay_buffer(train, train_cfg.batch_size),
+        make_replay_buffer(valid, train_cfg.batch_size) if valid is not None else None,
+        out_dir / "checkpoint.pt",
+        extra={"config": OmegaConf.to_container(cfg, resolve=True)},
+        log=metrics,
+    )
+    if cfg.train.resume:
+        trainer.restore(cfg.train.resume)
+    else:
+        fit_normalization(trainer.policy, train)
+    trainer.fit(progress)
+    metrics.write()
+    save_training_curve(metrics, out_dir / "training_curve.png")
+
+    env_kwargs = {
+        "task": cfg.env.name,
+        "robot": cfg.env.robot,
+        "action_space": cfg.env.action_space,
+        "cameras": list(cfg.obs.cameras),
+        "image_size": cfg.obs.image_size,
+        "horizon": cfg.env.horizon,
+    }
+    start = time.perf_counter()
+    result = evaluate_policy(
+        spec.to_dict(), trainer.policy.state_dict(), env_kwargs, eval_cfg, progress
+    )
+    results = {
+        "success_rate": result.success_rate,
+        "ci95_low": result.ci95_low,
+        "ci95_high": result.ci95_high,
+        "n_episodes": result.n_episodes,
+        "mean_episode_length": result.mean_episode_length,
+        "train_steps": trainer.step,
+        "train_wall_s": round(trainer.wall_s, 1),
+        "eval_wall_s": round(time.perf_counter() - start, 1),
+        "env": cfg.env.name,
+        "obs": cfg.obs.name,
+        "model": cfg.model.preset,
+        "execution": eval_cfg.execution,
+        "demos": str(path),
+        "n_train_windows": len(train),
+        "episodes": {"seeds": result.seeds, "success": result.successes, "length": result.lengths},
+    }
+    (out_dir / "results.json").write_text(json.dumps(results, indent=2))
+    return results
+
+
+def summary(results: dict[str, Any]) -> str:
+    return (
+        f"{results['env']} obs={results['obs']} model={results['model']}: success "
+        f"{results['success_rate']:.0%} ({sum(results['episodes']['success'])}/{results['n_episodes']}, "
+        f"95% CI [{results['ci95_low']:.2f}, {results['ci95_high']:.2f}]), mean episode length "
+        f"{results['mean_episode_length']:.1f}; {results['train_steps']} steps in {results['train_wall_s']:.0f} s, "
+        f"evaluation {results['eval_wall_s']:.0f} s"
+    )

@@ -1,0 +1,245 @@
+"""Behaviour-cloning training of RCP from a replay buffer of demo windows (paper 3.5, A.1).
+
+AdamW (separate learning rate for camera backbones), cosine decay with linear warm-up,
+grad-norm clipping, ``RCPLoss`` drawing segment or cascade mode per step, validation on the
+held-out split, atomic checkpoints that a stopped run resumes from.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDict
+from torchrl.data import TensorDictReplayBuffer
+from tqdm import tqdm
+
+from rcp_modules.cascade import RecursiveCascadePolicy
+from rcp_modules.checkpoint import load_checkpoint, save_checkpoint
+from rcp_modules.keys import ACTION, OBSERVATION, observation_key
+from rcp_modules.loss import RCPLoss
+from rcp_modules.normalize import compute_stats
+from rcp_modules.presets import RCPConfig
+
+
+@dataclass
+class TrainConfig:
+    steps: int = 3000
+    batch_size: int = 64
+    lr: float = 3e-4
+    backbone_lr: float = 3e-5
+    weight_decay: float = 0.05
+    betas: tuple[float, float] = (0.9, 0.95)
+    warmup_steps: int = 150
+    grad_clip: float = 3.0
+    segment_ratio: float = 0.8
+    open_end_prob: float = 0.1
+    level_weights: list[float] | None = None
+    segments_per_sample: int = 1
+    val_every: int = 500
+    val_batches: int = 8
+    ckpt_every: int = 500
+    log_every: int = 50
+
+    def __post_init__(self) -> None:
+        for name in ("steps", "batch_size", "val_every", "ckpt_every", "log_every", "val_batches"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"train.{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("lr", "backbone_lr"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"train.{name} must be positive, got {getattr(self, name)}")
+        if self.warmup_steps < 0 or self.grad_clip <= 0 or self.weight_decay < 0:
+            raise ValueError(
+                "train.warmup_steps and train.weight_decay must be >= 0, train.grad_clip > 0"
+            )
+
+
+@dataclass
+class PolicySpec:
+    """What it takes to rebuild a policy: architecture, observation names and shapes, action size."""
+
+    model: dict[str, Any]
+    action_dim: int
+    state: dict[str, int] = field(default_factory=dict)  # observation name -> size
+    cameras: dict[str, list[int]] = field(default_factory=dict)  # observation name -> [H, W]
+
+    @classmethod
+    def from_data(cls, model: RCPConfig, data: TensorDict, state_names, camera_names) -> PolicySpec:
+        obs = data[OBSERVATION]
+        missing = [n for n in [*state_names, *camera_names] if n not in obs.keys()]
+        if missing:
+            raise ValueError(
+                f"observations {missing} are not in the dataset; it has {sorted(obs.keys())}"
+            )
+        return cls(
+            model=model.to_dict(),
+            action_dim=int(data[ACTION].shape[-1]),
+            state={n: int(obs[n].shape[-1]) for n in state_names},
+            cameras={n: [int(s) for s in obs[n].shape[-2:]] for n in camera_names},
+        )
+
+    def build(self) -> RecursiveCascadePolicy:
+        return RecursiveCascadePolicy(
+            RCPConfig(**self.model),
+            self.action_dim,
+            {observation_key(n): d for n, d in self.state.items()},
+            {observation_key(n): tuple(hw) for n, hw in self.cameras.items()},
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "model": self.model,
+            "action_dim": self.action_dim,
+            "state": self.state,
+            "cameras": self.cameras,
+        }
+
+
+def fit_normalization(policy: RecursiveCascadePolicy, train: TensorDict) -> None:
+    """Z-score statistics of the training split: per-step actions and each low-dimensional input."""
+    stats = compute_stats(train, [k for k in policy.normalizers if k != ACTION])
+    stats[ACTION] = compute_stats(train, [ACTION])[ACTION]
+    policy.set_stats(stats)
+
+
+def make_optimizer(policy: RecursiveCascadePolicy, config: TrainConfig) -> torch.optim.AdamW:
+    backbone = [p for cam in policy.observation_encoder.cameras for p in cam.backbone.parameters()]
+    ids = {id(p) for p in backbone}
+    rest = [p for p in policy.parameters() if id(p) not in ids]
+    groups = [{"params": rest, "lr": config.lr}]
+    if backbone:
+        groups.append({"params": backbone, "lr": config.backbone_lr})
+    return torch.optim.AdamW(groups, betas=tuple(config.betas), weight_decay=config.weight_decay)
+
+
+def cosine_with_warmup(
+    optimizer: torch.optim.Optimizer, warmup: int, total: int
+) -> torch.optim.lr_scheduler.LambdaLR:
+    """Linear warm-up over ``warmup`` steps, then cosine decay to 0 at ``total``."""
+
+    def factor(step: int) -> float:
+        if step < warmup:
+            return (step + 1) / warmup
+        progress = min(1.0, (step - warmup) / max(1, total - warmup))
+        return 0.5 * (1.0 + math.cos(math.pi * progress))
+
+    return torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
+
+
+def total_loss(losses: TensorDict) -> torch.Tensor:
+    return sum(value for key, value in losses.items() if key.startswith("loss_"))
+
+
+class Trainer:
+    """Owns the model, loss, optimiser and schedule; ``fit`` runs to ``config.steps``."""
+
+    def __init__(
+        self,
+        spec: PolicySpec,
+        config: TrainConfig,
+        train_buffer: TensorDictReplayBuffer,
+        valid_buffer: TensorDictReplayBuffer | None,
+        checkpoint_path: Path,
+        extra: Mapping[str, Any] | None = None,
+        log: Callable[[str, float, int], None] | None = None,
+    ) -> None:
+        self.spec, self.config = spec, config
+        self.policy = spec.build()
+        self.loss = RCPLoss(
+            self.policy,
+            segment_ratio=config.segment_ratio,
+            open_end_prob=config.open_end_prob,
+            level_weights=config.level_weights,
+            segments_per_sample=config.segments_per_sample,
+        )
+        self.optimizer = make_optimizer(self.policy, config)
+        self.scheduler = cosine_with_warmup(self.optimizer, config.warmup_steps, config.steps)
+        self.train_buffer, self.valid_buffer = train_buffer, valid_buffer
+        self.checkpoint_path = Path(checkpoint_path)
+        self.extra = dict(extra or {})
+        self.log = log or (lambda name, value, step: None)
+        self.step = 0
+        self.wall_s = 0.0
+
+    def state(self) -> dict[str, Any]:
+        return {
+            "spec": self.spec.to_dict(),
+            "model": self.policy.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "step": self.step,
+            "train_wall_s": self.wall_s,
+            "torch_rng": torch.get_rng_state(),
+            **self.extra,
+        }
+
+    def save(self) -> Path:
+        return save_checkpoint(self.checkpoint_path, self.state())
+
+    def restore(self, path: str | Path) -> None:
+        """Continue a stopped run: model, optimiser, schedule, step and RNG state."""
+        payload = load_checkpoint(path)
+        if payload.get("spec") != self.spec.to_dict():
+            raise ValueError(
+                f"{path}: checkpoint was trained with {payload.get('spec')}, this run is {self.spec.to_dict()}"
+            )
+        self.policy.load_state_dict(payload["model"])
+        self.optimizer.load_state_dict(payload["optimizer"])
+        self.scheduler.load_state_dict(payload["scheduler"])
+        self.step = int(payload["step"])
+        self.wall_s = float(payload.get("train_wall_s", 0.0))
+        torch.set_rng_state(payload["torch_rng"])
+
+    @torch.no_grad()
+    def validate(self) -> float:
+        """Mean cascade-mode L1 (the inference path) on held-out windows."""
+        if self.valid_buffer is None:
+            return float("nan")
+        self.policy.eval()
+        values = [
+            self.loss(self.valid_buffer.sample(), mode="cascade")["loss_cascade"].item()
+            for _ in range(self.config.val_batches)
+        ]
+        self.policy.train()
+        return sum(values) / len(values)
+
+    def fit(self, progress: bool = True) -> None:
+        cfg = self.config
+        self.policy.train()
+        bar = tqdm(
+            total=cfg.steps, initial=self.step, desc="train", unit="step", disable=not progress
+        )
+        start, start_step = time.perf_counter(), self.step
+        while self.step < cfg.steps:
+            losses = self.loss(self.train_buffer.sample())
+            loss = total_loss(losses)
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            grad_norm = torch.nn.utils.clip_grad_norm_(self.policy.parameters(), cfg.grad_clip)
+            self.optimizer.step()
+            self.scheduler.step()
+            self.step += 1
+            if not torch.isfinite(loss):
+                raise FloatingPointError(f"training loss is {loss.item()} at step {self.step}")
+            elapsed = time.perf_counter() - start
+            if self.step % cfg.log_every == 0 or self.step == cfg.steps:
+                for key, value in losses.items():
+                    self.log(f"train/{key}", value.item(), self.step)
+                self.log("train/grad_norm", grad_norm.item(), self.step)
+                self.log("train/lr", self.scheduler.get_last_lr()[0], self.step)
+                bar.set_postfix(
+                    loss=f"{loss.item():.4f}", steps_s=f"{(self.step - start_step) / elapsed:.1f}"
+                )
+            if self.step % cfg.val_every == 0 or self.step == cfg.steps:
+                self.log("valid/l1_cascade", self.validate(), self.step)
+            if self.step % cfg.ckpt_every == 0 or self.step == cfg.steps:
+                self.wall_s += time.perf_counter() - start
+                start, start_step = time.perf_counter(), self.step
+                self.save()
+            bar.update(1)
+        bar.close()

@@ -1,0 +1,51 @@
+# python recipes/bc_rcp.py env=Lift  (groups: env=Lift|Stack|PickPlaceCan, model=small|base|large, obs=state|rgb|rgb224)
+defaults:
+  - env: Lift
+  - model: small
+  - obs: state
+  - _self_
+
+seed: 42  # paper A.1
+
+data:
+  path: null          # a robomimic HDF5 to train on instead of generating scripted demos
+  n_demos: 100
+  cache_dir: ${oc.env:RCP_DEMO_CACHE,${hydra:runtime.cwd}/outputs/demos}
+  valid_fraction: 0.1
+  workers: 1          # processes for demo collection
+  seed: 0             # demo seeds start here; evaluation seeds never reach them
+
+train:
+  steps: 3000         # paper: 20,000 epochs on a GPU; this default fits the 20-minute CPU budget
+  batch_size: 64      # paper: 64
+  lr: 3.0e-4          # paper: 1e-4 (for 20,000 epochs); the short CPU schedule needs a larger step
+  backbone_lr: 3.0e-5 # paper: 1e-5; a tenth of lr, as in the paper
+  weight_decay: 0.05  # paper: 0.05
+  betas: [0.9, 0.95]  # paper: AdamW (0.9, 0.95)
+  warmup_steps: 150   # paper: 40 warm-up epochs; 5% of the schedule here
+  grad_clip: 3.0      # paper: 3.0
+  segment_ratio: 0.8  # paper: alpha = 0.8
+  open_end_prob: 0.1
+  level_weights: null # default 1/L per level
+  segments_per_sample: 1
+  val_every: 500
+  val_batches: 8
+  ckpt_every: 500
+  log_every: 50
+  resume: null        # a checkpoint.pt to continue to the same final step
+
+eval:
+  episodes: 50
+  seed_offset: 1000000
+  execution: ensemble # ensemble (ACT temporal ensembling) | open_loop | receding
+  decay: 0.01         # paper: temporal-ensembling decay m = 0.01
+  replan_every: 8     # receding horizon: replan after this many executed steps
+  workers: 1
+  video: false        # with a camera (obs=rgb): save the first video_episodes episodes as mp4
+  video_episodes: 3
+
+logger:
+  backend: csv        # csv | wandb (offline unless WANDB_MODE says otherwise)
+  project: rcp
+
+progress: true

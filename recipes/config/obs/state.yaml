@@ -1,0 +1,4 @@
+name: state
+object_state: true
+cameras: []
+image_size: 84

@@ -1,0 +1,155 @@
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from rcp_modules.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from rcp_modules.data.buffer import make_replay_buffer, window_dataset
+from rcp_modules.evaluation import EvalConfig, wilson_interval
+from rcp_modules.presets import preset
+from rcp_modules.training import PolicySpec, TrainConfig, Trainer, fit_normalization
+from tests.test_robomimic import episode
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = [
+    "+model.overrides.embed_dim=32",
+    "+model.overrides.num_blocks=1",
+    "+model.overrides.encoder_layers=1",
+]
+
+
+def test_tiny_end_to_end_run_writes_all_outputs(tmp_path):
+    run_dir = tmp_path / "run"
+    command = [
+        sys.executable,
+        str(ROOT / "recipes" / "bc_rcp.py"),
+        "env=Lift",
+        "data.n_demos=3",
+        "data.valid_fraction=0.34",
+        f"data.cache_dir={tmp_path / 'demos'}",
+        "train.steps=6",
+        "train.val_every=3",
+        "train.ckpt_every=3",
+        "train.log_every=2",
+        "eval.episodes=2",
+        "eval.workers=2",
+        "progress=false",
+        f"hydra.run.dir={run_dir}",
+        *TINY,
+    ]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    for name in ("checkpoint.pt", "metrics.csv", "training_curve.png", "results.json"):
+        assert (run_dir / name).is_file(), name
+    results = json.loads((run_dir / "results.json").read_text())
+    for key in (
+        "success_rate", "ci95_low", "ci95_high", "n_episodes", "mean_episode_length",
+        "train_steps", "train_wall_s", "eval_wall_s", "env", "obs", "model",
+    ):  # fmt: skip
+        assert key in results, key
+    assert results["n_episodes"] == 2 and results["train_steps"] == 6
+    assert all(seed >= 1_000_000 for seed in results["episodes"]["seeds"])
+    assert "success" in done.stdout and str(run_dir) in done.stdout
+    header = (run_dir / "metrics.csv").read_text().splitlines()[0].split(",")
+    assert {"step", "train/grad_norm", "valid/l1_cascade"} <= set(header)
+    payload = load_checkpoint(run_dir / "checkpoint.pt")
+    assert payload["step"] == 6 and payload["config"]["env"]["name"] == "Lift"
+    assert "rcp_version" in payload and "action_normalizer.mean" in payload["model"]
+
+
+def tiny_trainer(tmp_path, steps, name="ckpt.pt"):
+    episodes = [episode(12, image=False, seed=i) for i in range(3)]
+    for ep in episodes:
+        ep.obs["anchor"] = ep.actions.copy()
+    data = window_dataset(episodes, horizon=16)
+    config = preset("small", embed_dim=32, num_heads=4, num_blocks=1, encoder_layers=1)
+    spec = PolicySpec.from_data(config, data, ["robot0_joint_pos", "object-state"], [])
+    train_cfg = TrainConfig(
+        steps=steps, batch_size=8, warmup_steps=2, val_every=100, ckpt_every=3, log_every=1
+    )
+    trainer = Trainer(spec, train_cfg, make_replay_buffer(data, 8), None, tmp_path / name)
+    fit_normalization(trainer.policy, data)
+    return trainer
+
+
+def test_resume_restores_model_optimizer_scheduler_and_step(tmp_path):
+    torch.manual_seed(0)
+    straight = tiny_trainer(tmp_path, steps=10, name="straight.pt")
+    straight.fit(progress=False)
+
+    torch.manual_seed(0)
+    stopped = tiny_trainer(tmp_path, steps=10, name="stopped.pt")
+    stopped.config.steps = 6  # the run is stopped after step 6 (its last checkpoint)
+    stopped.fit(progress=False)
+    torch.manual_seed(123)  # a new process: other RNG state, other initial weights
+    resumed = tiny_trainer(tmp_path, steps=10, name="stopped.pt")
+    resumed.restore(tmp_path / "stopped.pt")
+    assert resumed.step == 6
+    assert resumed.scheduler.last_epoch == 6
+    assert resumed.optimizer.state_dict()["state"][0]["step"] == 6
+    resumed.fit(progress=False)
+    assert resumed.step == 10
+    for (name, a), b in zip(
+        straight.policy.state_dict().items(), resumed.policy.state_dict().values(), strict=True
+    ):
+        torch.testing.assert_close(a, b, msg=f"{name} differs after resume")
+
+
+def test_truncated_foreign_and_pickled_checkpoints(tmp_path):
+    path = save_checkpoint(tmp_path / "ok.pt", {"model": {"w": torch.ones(1000)}, "step": 3})
+    assert load_checkpoint(path)["step"] == 3
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    with pytest.raises(CheckpointError, match=r"truncated.pt: not a readable checkpoint"):
+        load_checkpoint(truncated)
+    torch.save({"w": torch.ones(2)}, tmp_path / "foreign.pt")
+    with pytest.raises(CheckpointError, match="not an rcp checkpoint"):
+        load_checkpoint(tmp_path / "foreign.pt")
+    torch.save(
+        {"format": "rcp-checkpoint", "payload": np.random.default_rng(0)}, tmp_path / "pickled.pt"
+    )
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        load_checkpoint(tmp_path / "pickled.pt")  # weights_only refuses arbitrary objects
+    with pytest.raises(CheckpointError, match="no such checkpoint"):
+        load_checkpoint(tmp_path / "missing.pt")
+
+
+def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
+    path = save_checkpoint(tmp_path / "c.pt", {"step": 1})
+
+    def crash(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(torch, "save", crash)
+    with pytest.raises(OSError, match="disk full"):
+        save_checkpoint(path, {"step": 2})
+    monkeypatch.undo()
+    assert load_checkpoint(path)["step"] == 1
+    assert [p.name for p in tmp_path.iterdir()] == ["c.pt"]
+
+
+def test_wilson_interval_hand_values():
+    low, high = wilson_interval(45, 50)
+    assert low == pytest.approx(0.7864, abs=1e-3) and high == pytest.approx(0.9565, abs=1e-3)
+    assert wilson_interval(0, 10)[0] == 0.0 and wilson_interval(10, 10)[1] == 1.0
+
+
+@pytest.mark.parametrize(
+    ("make", "match"),
+    [
+        (lambda: TrainConfig(lr=-1e-4), "train.lr must be positive"),
+        (lambda: TrainConfig(steps=0), "train.steps"),
+        (
+            lambda: EvalConfig(episodes=2, workers=3),
+            r"eval.workers must be in \[1, eval.episodes=2\]",
+        ),
+        (lambda: EvalConfig(execution="chunky"), "eval.execution"),
+    ],
+)
+def test_out_of_range_config(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()
