@@ -11,24 +11,9 @@ import argparse
 import time
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
-from rcp_modules.data.collect import CollectConfig, make_env, record_episode
-from rcp_modules.keys import ACTION
-
-
-def replay_succeeds(env, states: np.ndarray, actions: np.ndarray) -> bool:
-    td = env.reset()
-    sim = env.robosuite_env.sim
-    sim.set_state_from_flattened(states[0])
-    sim.forward()
-    for action in actions:
-        td[ACTION] = torch.as_tensor(action)
-        td = env.step(td)["next"]
-        if td["success"].item():
-            return True
-    return False
+from rcp_modules.data.collect import CollectConfig, make_env, record_episode, replay_episode
 
 
 def main() -> None:
@@ -45,7 +30,7 @@ def main() -> None:
         ]
         kept = [d for d in demos if d is not None]
         replayed = sum(
-            replay_succeeds(env, d.states, d.actions) for d in tqdm(kept, desc=f"{task} replay")
+            replay_episode(env, d.states, d.actions) for d in tqdm(kept, desc=f"{task} replay")
         )
         lengths = [len(d) for d in kept]
         rows.append(

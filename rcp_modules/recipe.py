@@ -28,16 +28,17 @@ EVAL_KEYS = {f for f in EvalConfig.__dataclass_fields__}
 class MetricsLog:
     """Scalars to a TorchRL logger (CSV or wandb) and to one wide ``metrics.csv``."""
 
-    def __init__(self, out_dir: Path, backend: str, project: str) -> None:
+    def __init__(
+        self, out_dir: Path, backend: str, project: str = "rcp", mode: str = "offline"
+    ) -> None:
         from torchrl.record.loggers import get_logger
 
         if backend not in ("csv", "wandb"):
             raise ValueError(f"logger.backend must be 'csv' or 'wandb', got {backend!r}")
-        kwargs = (
-            {"wandb_kwargs": {"project": project, "mode": "offline", "dir": str(out_dir)}}
-            if backend == "wandb"
-            else {}
-        )
+        kwargs = {}
+        if backend == "wandb":
+            kwargs = {"wandb_kwargs": {"project": project, "mode": mode, "dir": str(out_dir)}}
+        out_dir.mkdir(parents=True, exist_ok=True)
         self.logger = get_logger(
             backend, logger_name=str(out_dir / "logs"), experiment_name="rcp", **kwargs
         )
@@ -47,6 +48,19 @@ class MetricsLog:
     def __call__(self, name: str, value: float, step: int) -> None:
         self.logger.log_scalar(name, value, step=step)
         self.rows[step][name] = value
+
+    def load(self, path: Path) -> None:
+        """Earlier rows (a resumed run's ``metrics.csv``), so the file covers the whole run."""
+        if not path.is_file():
+            return
+        with open(path, newline="") as f:
+            for row in csv.DictReader(f):
+                step = int(row.pop("step"))
+                self.rows[step].update({k: float(v) for k, v in row.items() if v != ""})
+
+    def close(self) -> None:
+        if hasattr(self.logger, "experiment") and hasattr(self.logger.experiment, "finish"):
+            self.logger.experiment.finish()
 
     def write(self) -> None:
         names = sorted({n for row in self.rows.values() for n in row})
@@ -145,7 +159,9 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
     train = windows("train")
     valid = windows("valid") if demo_names(path, "valid") else None
     spec = PolicySpec.from_data(model_cfg, train, state, cameras)
-    metrics = MetricsLog(out_dir, cfg.logger.backend, cfg.logger.project)
+    metrics = MetricsLog(
+        out_dir, cfg.logger.backend, cfg.logger.project, cfg.logger.get("mode", "offline")
+    )
     trainer = Trainer(
         spec,
         train_cfg,
@@ -154,13 +170,16 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
         out_dir / "checkpoint.pt",
         extra={"config": OmegaConf.to_container(cfg, resolve=True)},
         log=metrics,
+        on_checkpoint=metrics.write,
     )
     if cfg.train.resume:
         trainer.restore(cfg.train.resume)
+        metrics.load(Path(cfg.train.resume).parent / "metrics.csv")
     else:
         fit_normalization(trainer.policy, train)
     trainer.fit(progress)
     metrics.write()
+    metrics.close()
     save_training_curve(metrics, out_dir / "training_curve.png")
 
     env_kwargs = {

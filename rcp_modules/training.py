@@ -147,6 +147,7 @@ class Trainer:
         checkpoint_path: Path,
         extra: Mapping[str, Any] | None = None,
         log: Callable[[str, float, int], None] | None = None,
+        on_checkpoint: Callable[[], None] | None = None,
     ) -> None:
         self.spec, self.config = spec, config
         self.policy = spec.build()
@@ -163,6 +164,7 @@ class Trainer:
         self.checkpoint_path = Path(checkpoint_path)
         self.extra = dict(extra or {})
         self.log = log or (lambda name, value, step: None)
+        self.on_checkpoint = on_checkpoint or (lambda: None)
         self.step = 0
         self.wall_s = 0.0
 
@@ -241,5 +243,6 @@ class Trainer:
                 self.wall_s += time.perf_counter() - start
                 start, start_step = time.perf_counter(), self.step
                 self.save()
+                self.on_checkpoint()
             bar.update(1)
         bar.close()

@@ -1,25 +1,8 @@
 import numpy as np
 import pytest
-import torch
 
-from rcp_modules.data.collect import CollectConfig, main, make_env, record_episode
+from rcp_modules.data.collect import CollectConfig, main, make_env, record_episode, replay_episode
 from rcp_modules.data.robomimic import read_robomimic
-from rcp_modules.envs import RobosuiteEnv
-from rcp_modules.keys import ACTION
-
-
-def replay(env: RobosuiteEnv, states: np.ndarray, actions: np.ndarray) -> bool:
-    """Execute recorded actions from the recorded initial MuJoCo state; did the task succeed?"""
-    td = env.reset()
-    sim = env.robosuite_env.sim
-    sim.set_state_from_flattened(states[0])
-    sim.forward()
-    for action in actions:
-        td[ACTION] = torch.as_tensor(action)
-        td = env.step(td)["next"]
-        if td["success"].item():
-            return True
-    return False
 
 
 @pytest.mark.parametrize("task", ["Lift", "Stack", "PickPlaceCan"])
@@ -34,7 +17,9 @@ def test_expert_succeeds_and_its_demos_replay(task):
     )
     for ep in episodes:
         assert ep.dones[-1] == 1
-        assert replay(env, ep.states, ep.actions), f"{task}: replaying recorded actions failed"
+        assert replay_episode(env, ep.states, ep.actions), (
+            f"{task}: replaying recorded actions failed"
+        )
     env.close()
 
 

@@ -153,3 +153,25 @@ def test_wilson_interval_hand_values():
 def test_out_of_range_config(make, match):
     with pytest.raises(ValueError, match=match):
         make()
+
+
+@pytest.mark.parametrize("backend", ["csv", "wandb"])
+def test_metrics_log_backends_work_offline(tmp_path, monkeypatch, backend):
+    from rcp_modules.recipe import MetricsLog
+
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    metrics = MetricsLog(tmp_path, backend, project="rcp-test", mode="offline")
+    metrics("train/loss", 0.5, 10)
+    metrics("valid/l1", 0.25, 10)
+    metrics("train/loss", 0.4, 20)
+    metrics.write()
+    metrics.close()
+    lines = (tmp_path / "metrics.csv").read_text().splitlines()
+    assert lines == ["step,train/loss,valid/l1", "10,0.5,0.25", "20,0.4,"]
+    if backend == "wandb":
+        assert list((tmp_path / "wandb").glob("offline-run-*")), "no offline wandb run was written"
+    else:
+        assert (tmp_path / "logs" / "rcp" / "scalars" / "train" / "loss.csv").is_file()
+    again = MetricsLog(tmp_path / "resumed", "csv")
+    again.load(tmp_path / "metrics.csv")
+    assert again.rows[20] == {"train/loss": 0.4}

@@ -102,6 +102,20 @@ def record_episode(env: RobosuiteEnv, seed: int) -> Episode | None:
     )
 
 
+def replay_episode(env: RobosuiteEnv, states: np.ndarray, actions: np.ndarray) -> bool:
+    """Execute recorded actions open loop from the recorded initial MuJoCo state; did it succeed?"""
+    td = env.reset()
+    sim = env.robosuite_env.sim
+    sim.set_state_from_flattened(states[0])
+    sim.forward()
+    for action in actions:
+        td[ACTION] = torch.as_tensor(action)
+        td = env.step(td)["next"]
+        if td["success"].item():
+            return True
+    return False
+
+
 def _record_seeds(config: CollectConfig, seeds: Sequence[int]) -> list[Episode | None]:
     env = make_env(config)
     try:

@@ -1,8 +1,10 @@
-# python recipes/bc_rcp.py env=Lift  (groups: env=Lift|Stack|PickPlaceCan, model=small|base|large, obs=state|rgb|rgb224)
+# python recipes/bc_rcp.py env=Lift  (groups: env=Lift|Stack|PickPlaceCan, model=small|base|large,
+#                                     obs=state|rgb|rgb224, logger=csv|wandb)
 defaults:
   - env: Lift
   - model: small
   - obs: state
+  - logger: csv
   - _self_
 
 seed: 42  # paper A.1
@@ -43,9 +45,5 @@ eval:
   workers: 1
   video: false        # with a camera (obs=rgb): save the first video_episodes episodes as mp4
   video_episodes: 3
-
-logger:
-  backend: csv        # csv | wandb (offline unless WANDB_MODE says otherwise)
-  project: rcp
 
 progress: true

@@ -1,0 +1,3 @@
+backend: csv          # TorchRL CSVLogger (logs/), plus one wide metrics.csv
+project: rcp
+mode: offline         # unused by csv
