@@ -172,9 +172,9 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
         log=metrics,
         on_checkpoint=metrics.write,
     )
-    if cfg.train.resume:
-        trainer.restore(cfg.train.resume)
-        metrics.load(Path(cfg.train.resume).parent / "metrics.csv")
+    if cfg.get("resume"):
+        trainer.restore(cfg.resume)
+        metrics.load(Path(cfg.resume).parent / "metrics.csv")
     else:
         fit_normalization(trainer.policy, train)
     trainer.fit(progress)
@@ -188,11 +188,12 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
         "action_space": cfg.env.action_space,
         "cameras": list(cfg.obs.cameras),
         "image_size": cfg.obs.image_size,
-        "horizon": cfg.env.horizon,
+        "horizon": cfg.eval.get("horizon") or cfg.env.horizon,
     }
     start = time.perf_counter()
+    videos = out_dir / "videos"
     result = evaluate_policy(
-        spec.to_dict(), trainer.policy.state_dict(), env_kwargs, eval_cfg, progress
+        spec.to_dict(), trainer.policy.state_dict(), env_kwargs, eval_cfg, progress, videos
     )
     results = {
         "success_rate": result.success_rate,

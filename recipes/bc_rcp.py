@@ -2,7 +2,7 @@
 
     python recipes/bc_rcp.py env=Lift                    # state obs, small preset, CPU defaults
     python recipes/bc_rcp.py env=Stack model=base train.steps=20000
-    python recipes/bc_rcp.py env=Lift obs=rgb train.resume=outputs/<run>/checkpoint.pt
+    python recipes/bc_rcp.py env=Lift obs=rgb resume=outputs/<run>/checkpoint.pt
 
 Outputs land in hydra's run directory: checkpoint.pt, metrics.csv, training_curve.png, results.json.
 """

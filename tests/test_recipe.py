@@ -60,6 +60,51 @@ def test_tiny_end_to_end_run_writes_all_outputs(tmp_path):
     assert payload["step"] == 6 and payload["config"]["env"]["name"] == "Lift"
     assert "rcp_version" in payload and "action_normalizer.mean" in payload["model"]
 
+    # resume=PATH continues the run (here to a later final step) into a new run directory.
+    resumed_dir = tmp_path / "resumed"
+    resume = [a for a in command if not a.startswith(("train.steps=", "hydra.run.dir="))]
+    resume += [
+        "train.steps=8",
+        f"resume={run_dir / 'checkpoint.pt'}",
+        f"hydra.run.dir={resumed_dir}",
+    ]
+    done = subprocess.run(resume, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert json.loads((resumed_dir / "results.json").read_text())["train_steps"] == 8
+    steps = [
+        int(line.split(",")[0])
+        for line in (resumed_dir / "metrics.csv").read_text().splitlines()[1:]
+    ]
+    assert steps[0] == 2 and steps[-1] == 8  # the stopped run's rows are kept
+
+
+def test_rgb_run_saves_evaluation_videos(tmp_path):
+    run_dir = tmp_path / "run"
+    command = [
+        sys.executable,
+        str(ROOT / "recipes" / "bc_rcp.py"),
+        "env=Lift",
+        "obs=rgb",
+        "obs.image_size=32",
+        "data.n_demos=2",
+        "data.valid_fraction=0.0",
+        f"data.cache_dir={tmp_path / 'demos'}",
+        "train.steps=2",
+        "train.warmup_steps=1",
+        "eval.episodes=2",
+        "eval.horizon=6",
+        "eval.video=true",
+        "eval.video_episodes=1",
+        "progress=false",
+        f"hydra.run.dir={run_dir}",
+        *TINY,
+    ]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert [p.name for p in (run_dir / "videos").iterdir()] == ["episode_1000000.mp4"]
+    results = json.loads((run_dir / "results.json").read_text())
+    assert results["obs"] == "rgb" and results["episodes"]["length"] == [6, 6]
+
 
 def tiny_trainer(tmp_path, steps, name="ckpt.pt"):
     episodes = [episode(12, image=False, seed=i) for i in range(3)]

@@ -8,6 +8,7 @@ defaults:
   - _self_
 
 seed: 42  # paper A.1
+resume: null  # a checkpoint.pt of a stopped run: continue it to the same final step
 
 data:
   path: null          # a robomimic HDF5 to train on instead of generating scripted demos
@@ -34,7 +35,6 @@ train:
   val_batches: 8
   ckpt_every: 500
   log_every: 50
-  resume: null        # a checkpoint.pt to continue to the same final step
 
 eval:
   episodes: 50
@@ -43,6 +43,7 @@ eval:
   decay: 0.01         # paper: temporal-ensembling decay m = 0.01
   replan_every: 8     # receding horizon: replan after this many executed steps
   workers: 1
+  horizon: null       # steps before an evaluation episode is truncated; null: env.horizon
   video: false        # with a camera (obs=rgb): save the first video_episodes episodes as mp4
   video_episodes: 3
 
