@@ -1,9 +1,11 @@
 """Small policies and batches shared by the tests."""
 
+import numpy as np
 import torch
 from tensordict import TensorDict
 
 from rcp_modules.cascade import RecursiveCascadePolicy
+from rcp_modules.data.robomimic import Episode, RobomimicWriter
 from rcp_modules.keys import ACTION_CHUNK, ACTION_IS_PAD, OBSERVATION, observation_key
 from rcp_modules.presets import preset
 
@@ -39,3 +41,30 @@ def observation_batch(batch: int, horizon: int | None = None) -> TensorDict:
         td[ACTION_CHUNK] = torch.randn(batch, horizon, ACTION_DIM)
         td[ACTION_IS_PAD] = torch.zeros(batch, horizon, dtype=torch.bool)
     return td
+
+
+def episode(n=5, image=True, seed=0) -> Episode:
+    rng = np.random.default_rng(seed)
+    obs = {
+        "robot0_joint_pos": rng.normal(size=(n, 7)).astype(np.float32),
+        "object-state": rng.normal(size=(n, 10)).astype(np.float32),
+    }
+    if image:
+        obs["agentview_image"] = rng.integers(0, 256, (n, 3, 8, 6), dtype=np.uint8)
+    actions = rng.uniform(-1, 1, (n, 8)).astype(np.float32)
+    return Episode(
+        obs=obs,
+        next_obs={k: v.copy() for k, v in obs.items()},
+        actions=actions,
+        rewards=np.zeros(n, np.float32),
+        dones=(np.arange(n) == n - 1).astype(np.int64),
+        states=rng.normal(size=(n, 20)),
+        model_file="<mujoco/>",
+    )
+
+
+def write(path, episodes, valid_fraction=0.25):
+    with RobomimicWriter(path, {"env_name": "Lift", "type": 1}, valid_fraction) as writer:
+        for ep in episodes:
+            writer.add(ep)
+    return path

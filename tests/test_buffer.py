@@ -4,7 +4,7 @@ import torch
 
 from rcp_modules.data.buffer import load_windows, make_replay_buffer, window_dataset
 from rcp_modules.keys import ACTION, ACTION_CHUNK, ACTION_IS_PAD, ANCHOR, OBSERVATION
-from tests.test_robomimic import episode, write
+from tests.helpers import episode, write
 
 
 def counting_episode(n, offset):

@@ -12,7 +12,7 @@ from rcp_modules.data.buffer import make_replay_buffer, window_dataset
 from rcp_modules.evaluation import EvalConfig, wilson_interval
 from rcp_modules.presets import preset
 from rcp_modules.training import PolicySpec, TrainConfig, Trainer, fit_normalization
-from tests.test_robomimic import episode
+from tests.helpers import episode
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = [
@@ -22,25 +22,32 @@ TINY = [
 ]
 
 
+def recipe_command(tmp_path: Path, run_dir: Path, *overrides: str) -> list[str]:
+    """``python recipes/bc_rcp.py`` on Lift with a tiny model, demos cached under ``tmp_path``."""
+    script = str(ROOT / "recipes" / "bc_rcp.py")
+    common = [
+        "env=Lift",
+        f"data.cache_dir={tmp_path / 'demos'}",
+        "progress=false",
+        f"hydra.run.dir={run_dir}",
+    ]
+    return [sys.executable, script, *common, *TINY, *overrides]
+
+
 def test_tiny_end_to_end_run_writes_all_outputs(tmp_path):
     run_dir = tmp_path / "run"
-    command = [
-        sys.executable,
-        str(ROOT / "recipes" / "bc_rcp.py"),
-        "env=Lift",
+    command = recipe_command(
+        tmp_path,
+        run_dir,
         "data.n_demos=3",
         "data.valid_fraction=0.34",
-        f"data.cache_dir={tmp_path / 'demos'}",
         "train.steps=6",
         "train.val_every=3",
         "train.ckpt_every=3",
         "train.log_every=2",
         "eval.episodes=2",
         "eval.workers=2",
-        "progress=false",
-        f"hydra.run.dir={run_dir}",
-        *TINY,
-    ]
+    )
     done = subprocess.run(command, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     for name in ("checkpoint.pt", "metrics.csv", "training_curve.png", "results.json"):
@@ -80,25 +87,20 @@ def test_tiny_end_to_end_run_writes_all_outputs(tmp_path):
 
 def test_rgb_run_saves_evaluation_videos(tmp_path):
     run_dir = tmp_path / "run"
-    command = [
-        sys.executable,
-        str(ROOT / "recipes" / "bc_rcp.py"),
-        "env=Lift",
+    command = recipe_command(
+        tmp_path,
+        run_dir,
         "obs=rgb",
         "obs.image_size=32",
         "data.n_demos=2",
         "data.valid_fraction=0.0",
-        f"data.cache_dir={tmp_path / 'demos'}",
         "train.steps=2",
         "train.warmup_steps=1",
         "eval.episodes=2",
         "eval.horizon=6",
         "eval.video=true",
         "eval.video_episodes=1",
-        "progress=false",
-        f"hydra.run.dir={run_dir}",
-        *TINY,
-    ]
+    )
     done = subprocess.run(command, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     assert [p.name for p in (run_dir / "videos").iterdir()] == ["episode_1000000.mp4"]

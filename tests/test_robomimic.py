@@ -4,39 +4,12 @@ import pytest
 
 from rcp_modules.data.robomimic import (
     DatasetError,
-    Episode,
     RobomimicWriter,
     demo_names,
     read_env_args,
     read_robomimic,
 )
-
-
-def episode(n=5, image=True, seed=0) -> Episode:
-    rng = np.random.default_rng(seed)
-    obs = {
-        "robot0_joint_pos": rng.normal(size=(n, 7)).astype(np.float32),
-        "object-state": rng.normal(size=(n, 10)).astype(np.float32),
-    }
-    if image:
-        obs["agentview_image"] = rng.integers(0, 256, (n, 3, 8, 6), dtype=np.uint8)
-    actions = rng.uniform(-1, 1, (n, 8)).astype(np.float32)
-    return Episode(
-        obs=obs,
-        next_obs={k: v.copy() for k, v in obs.items()},
-        actions=actions,
-        rewards=np.zeros(n, np.float32),
-        dones=(np.arange(n) == n - 1).astype(np.int64),
-        states=rng.normal(size=(n, 20)),
-        model_file="<mujoco/>",
-    )
-
-
-def write(path, episodes, valid_fraction=0.25):
-    with RobomimicWriter(path, {"env_name": "Lift", "type": 1}, valid_fraction) as writer:
-        for ep in episodes:
-            writer.add(ep)
-    return path
+from tests.helpers import episode, write
 
 
 def test_round_trip(tmp_path):

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Install rcp and everything it needs on a fresh Debian machine (run as root, or with sudo for apt).
-# System libraries: Mesa's EGL for headless MuJoCo rendering (MUJOCO_GL=egl); most images have them.
+# The system libraries rcp needs on a fresh Debian machine (run as root): Mesa's EGL for headless
+# MuJoCo rendering (MUJOCO_GL=egl). Most images have them already; then this installs nothing.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -13,5 +13,3 @@ if [ ${#missing[@]} -gt 0 ]; then
   echo "installing system packages: ${missing[*]}"
   apt-get update -q && apt-get install -y -q "${missing[@]}"
 fi
-
-pip install -e ".[dev]"
