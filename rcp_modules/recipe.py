@@ -72,15 +72,13 @@ class MetricsLog:
 
 
 def demo_file(cfg: DictConfig) -> Path:
-    """The demos to train on: ``data.path``, or scripted demos cached by task, count and cameras."""
+    """The demos to train on: ``data.path``, or scripted demos cached by everything that shapes them."""
     if cfg.data.path:
         return Path(cfg.data.path)
     cams = "-".join(cfg.obs.cameras) or "state"
     size = f"_{cfg.obs.image_size}px" if cfg.obs.cameras else ""
-    return (
-        Path(cfg.data.cache_dir)
-        / f"{cfg.env.name}_{cfg.data.n_demos}_{cams}{size}_seed{cfg.data.seed}.hdf5"
-    )
+    name = f"{cfg.env.name}_{cfg.env.robot}_{cfg.data.n_demos}_{cams}{size}_h{cfg.env.horizon}_valid{cfg.data.valid_fraction}_seed{cfg.data.seed}"
+    return Path(cfg.data.cache_dir) / f"{name}.hdf5"
 
 
 def ensure_demos(cfg: DictConfig, progress: bool) -> Path:

@@ -81,5 +81,4 @@ def load_windows(
     action_space_name: str | None = "joint_position",
 ) -> TensorDict:
     """Read a robomimic file's ``split`` and build its windows (see :func:`window_dataset`)."""
-
     return window_dataset(read_robomimic(path, obs_keys, split, action_space_name), horizon)
