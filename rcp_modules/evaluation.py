@@ -11,6 +11,7 @@ import torch
 from tensordict.nn import TensorDictModuleBase
 from tqdm import tqdm
 
+from rcp_modules.data.collect import EVAL_SEED_OFFSET
 from rcp_modules.envs import RobosuiteEnv
 from rcp_modules.execution import TemporalEnsembleActor, chunk_executor
 from rcp_modules.keys import OBSERVATION, SUCCESS
@@ -128,7 +129,7 @@ def run_episodes(
 @dataclass
 class EvalConfig:
     episodes: int = 50
-    seed_offset: int = 1_000_000
+    seed_offset: int = EVAL_SEED_OFFSET
     execution: str = "ensemble"
     decay: float = 0.01
     replan_every: int = 8

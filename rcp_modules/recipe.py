@@ -142,9 +142,8 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
     train_cfg = TrainConfig(
         **{k: v for k, v in OmegaConf.to_container(cfg.train).items() if k in TRAIN_KEYS}
     )
-    eval_cfg = EvalConfig(
-        **{k: v for k, v in OmegaConf.to_container(cfg.eval).items() if k in EVAL_KEYS}
-    )
+    eval_options = OmegaConf.to_container(cfg.eval).items()
+    eval_cfg = EvalConfig(**{k: v for k, v in eval_options if k in EVAL_KEYS and v is not None})
     model_cfg = preset(cfg.model.preset, **OmegaConf.to_container(cfg.model.overrides))
     random.seed(cfg.seed)
     np.random.seed(cfg.seed)

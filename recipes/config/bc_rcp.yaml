@@ -38,7 +38,7 @@ train:
 
 eval:
   episodes: 50
-  seed_offset: 1000000
+  seed_offset: null    # null: EVAL_SEED_OFFSET (1,000,000), above every demo seed
   execution: ensemble # ensemble (ACT temporal ensembling) | open_loop | receding
   decay: 0.01         # paper: temporal-ensembling decay m = 0.01
   replan_every: 8     # receding horizon: replan after this many executed steps
