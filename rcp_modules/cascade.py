@@ -172,7 +172,8 @@ class RecursiveCascadePolicy(nn.Module):
         observations = inputs[:n_enc]
         anchor = inputs[self._anchor_input] if self._anchor_input is not None else inputs[n_enc]
         batch = self.observation_encoder.check(*observations)
-        check_input(self.anchor_key, anchor, [self.action_dim])
+        if self._anchor_input is None:
+            check_input(self.anchor_key, anchor, [self.action_dim])
         check_batch([self.in_keys[0], self.anchor_key], [batch, anchor.shape[:-1]])
         memory = self.encode(*observations)
         memory = memory.reshape(-1, *memory.shape[-2:])  # [B, T, D]
@@ -203,9 +204,9 @@ class CascadeActor(TensorDictModule):
         return self.module
 
     def forward(self, tensordict: TensorDictBase, *args, **kwargs) -> TensorDictBase:
-        present = set(tensordict.keys(include_nested=True, leaves_only=True))
-        missing = [key for key in self.in_keys if key not in present]
+        missing = [key for key in self.in_keys if tensordict.get(key, None) is None]
         if missing:
+            present = tensordict.keys(include_nested=True, leaves_only=True)
             expected = {k: self._expected_shape(k) for k in missing}
             raise ValueError(
                 f"missing observation keys {missing} (expected shapes {expected}); "

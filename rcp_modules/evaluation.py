@@ -14,7 +14,7 @@ from tqdm import tqdm
 from rcp_modules.data.collect import EVAL_SEED_OFFSET
 from rcp_modules.envs import RobosuiteEnv
 from rcp_modules.execution import TemporalEnsembleActor, chunk_executor
-from rcp_modules.keys import OBSERVATION, SUCCESS
+from rcp_modules.keys import OBSERVATION, SUCCESS, camera_name
 
 EXECUTIONS = ("ensemble", "open_loop", "receding")
 
@@ -100,7 +100,7 @@ def run_episodes(
     from torchrl.envs import InitTracker, TransformedEnv
 
     env = TransformedEnv(make_env(), InitTracker())
-    camera = f"{env.base_env.cameras[0]}_image" if env.base_env.cameras else None
+    camera = camera_name(env.base_env.cameras[0]) if env.base_env.cameras else None
     actor = make_actor()
     successes, lengths = [], []
     try:

@@ -18,6 +18,7 @@ from rcp_modules.data.buffer import load_windows, make_replay_buffer
 from rcp_modules.data.collect import CollectConfig, collect
 from rcp_modules.data.robomimic import demo_names
 from rcp_modules.evaluation import EvalConfig, evaluate_policy
+from rcp_modules.keys import ANCHOR_NAME, camera_name
 from rcp_modules.presets import preset
 from rcp_modules.training import PolicySpec, TrainConfig, Trainer, fit_normalization
 
@@ -106,7 +107,7 @@ def ensure_demos(cfg: DictConfig, progress: bool) -> Path:
 
 def observation_names(cfg: DictConfig) -> tuple[list[str], list[str]]:
     state = list(cfg.env.proprio_keys) + (list(cfg.env.object_keys) if cfg.obs.object_state else [])
-    return state, [f"{camera}_image" for camera in cfg.obs.cameras]
+    return state, [camera_name(camera) for camera in cfg.obs.cameras]
 
 
 def save_training_curve(metrics: MetricsLog, path: Path) -> None:
@@ -151,7 +152,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
 
     path = ensure_demos(cfg, progress)
     state, cameras = observation_names(cfg)
-    keys = [*state, *cameras, "anchor"]
+    keys = [*state, *cameras, ANCHOR_NAME]
     windows = lambda split: load_windows(path, model_cfg.horizon, split, keys, cfg.env.action_space)  # noqa: E731
     train = windows("train")
     valid = windows("valid") if demo_names(path, "valid") else None

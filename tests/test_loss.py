@@ -160,7 +160,7 @@ def test_small_preset_overfits_smooth_trajectories():
     """The small preset drives the L1 (z-scored) below 0.05 on 8 trajectories.
 
     Regularisation is off (dropout 0): this measures what the model and the loss can fit.
-    Took about 18 s on the 2-core CI machine; the assertion is on the loss, not the time.
+    Took about 14 s on the 2-core CI machine; the assertion is on the loss, not the time.
     """
     data = smooth_trajectories()
     policy = RecursiveCascadePolicy(preset("small", dropout=0.0), ACTION_DIM, {OBJECT: 10})

@@ -19,9 +19,7 @@ import h5py
 import numpy as np
 
 from rcp_modules.envs.action_spaces import GRIPPER_OPEN, action_space
-
-IMAGE_SUFFIX = "_image"
-ANCHOR_NAME = "anchor"
+from rcp_modules.keys import ANCHOR_NAME, IMAGE_SUFFIX
 
 
 class DatasetError(ValueError):

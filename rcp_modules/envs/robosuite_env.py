@@ -19,9 +19,8 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from rcp_modules.envs.action_spaces import GRIPPER_OPEN, action_space
-from rcp_modules.keys import ACTION, ANCHOR, OBSERVATION, SUCCESS
+from rcp_modules.keys import ACTION, ANCHOR, IMAGE_SUFFIX, OBSERVATION, SUCCESS
 
-IMAGE_SUFFIX = "_image"
 TASK_HORIZONS = {"Lift": 300, "Stack": 400, "PickPlaceCan": 500}
 
 
