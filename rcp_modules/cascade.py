@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import torch
 from tensordict import TensorDictBase
@@ -15,10 +15,11 @@ from rcp_modules.decoder import WaypointDecoder
 from rcp_modules.encoders import ObservationEncoder, WaypointEncoder
 from rcp_modules.generator import RecursiveGenerator
 from rcp_modules.keys import ACTION, ACTION_CHUNK, ANCHOR, key_name
+from rcp_modules.layers import KeyValue
 from rcp_modules.normalize import Stats, ZScore, set_stats
 from rcp_modules.presets import RCPConfig
 from rcp_modules.tree import CascadeTree, split_segments
-from rcp_modules.validation import check_batch, check_input
+from rcp_modules.validation import check_batch, check_input, missing_keys_error
 
 
 class RecursiveCascadePolicy(nn.Module):
@@ -87,6 +88,18 @@ class RecursiveCascadePolicy(nn.Module):
         keys = self.observation_encoder.in_keys
         return keys if self._anchor_input is not None else [*keys, self.anchor_key]
 
+    def input_shapes(self) -> dict[NestedKey, tuple[tuple[int, ...], torch.dtype]]:
+        """Each input's trailing shape and dtype, in ``in_keys`` order: ``[F]`` float32 for
+        low-dimensional entries and the anchor, ``[3, H, W]`` uint8 for camera images."""
+        encoder = self.observation_encoder
+        shapes = {}
+        for key in self.in_keys:
+            if key in encoder.camera_shapes:
+                shapes[key] = ((3, *encoder.camera_shapes[key]), torch.uint8)
+            else:
+                shapes[key] = ((encoder.state_shapes.get(key, self.action_dim),), torch.float32)
+        return shapes
+
     @property
     def normalizers(self) -> dict[NestedKey, ZScore]:
         """Every z-score module, by the key whose statistics it needs (``"action"`` for actions)."""
@@ -102,50 +115,58 @@ class RecursiveCascadePolicy(nn.Module):
 
     def refine(
         self,
-        memory: Tensor,
-        level: int,
+        memory_kv: Sequence[KeyValue],
+        level: int | Tensor,
         starts: Tensor,
         ends: Tensor,
         end_is_open: Tensor,
         latents: Tensor | None,
-    ) -> tuple[Tensor, Tensor]:
+        aggregate: bool = True,
+    ) -> tuple[Tensor, Tensor | None]:
         """One batched generator call over the ``N`` segments of ``level``.
 
         Args:
-            memory: ``[B, T, D]`` observation tokens.
+            memory_kv: ``generator.project_memory`` of the observation tokens ``[B, T, D]``.
             starts, ends: ``[B, N, A]`` z-scored anchors.
             end_is_open: ``[N]`` bool.
             latents: ``[B, N, D]`` parent latents, or ``None`` (null token).
+            aggregate: whether to compute the latents the children need (not at the last level).
 
         Returns:
-            z-scored waypoints ``[B, N, k, A]`` and the aggregated latents ``[B, N, D]``.
+            z-scored waypoints ``[B, N, k, A]`` and the aggregated latents ``[B, N, D]`` (or ``None``).
         """
         z = self.generator(
-            memory,
+            memory_kv,
             level,
             self.waypoint_encoder(starts),
             self.waypoint_encoder(ends),
             end_is_open,
             latents,
         )  # [B, N, k, D]
-        return self.decoder(z), self.aggregator(z)
+        return self.decoder(z), self.aggregator(z) if aggregate else None
 
     def unroll(self, memory: Tensor, anchor: Tensor, depth: int | None = None) -> list[Tensor]:
         """Run the cascade from the z-scored anchor ``[B, A]``; z-scored waypoints of every level.
 
         Level ``l`` gives ``[B, k**l, k, A]``; the children of a level start at its predictions.
+        The observation keys/values are projected once and shared by every level.
         """
         depth = self._check_depth(depth)
         k = self.config.k
+        memory_kv = self.generator.project_memory(memory)
         starts = ends = anchor.unsqueeze(1)  # [B, 1, A]
         end_is_open = self.tree.end_is_open(0).to(anchor.device)
         latents = None
         levels = []
         for level in range(depth):
-            waypoints, aggregated = self.refine(memory, level, starts, ends, end_is_open, latents)
+            last = level == depth - 1
+            waypoints, aggregated = self.refine(
+                memory_kv, level, starts, ends, end_is_open, latents, aggregate=not last
+            )
             levels.append(waypoints)
-            starts, ends, end_is_open = split_segments(waypoints, ends, end_is_open)
-            latents = aggregated.repeat_interleave(k, dim=1)  # [B, N*k, D]
+            if not last:
+                starts, ends, end_is_open = split_segments(waypoints, ends, end_is_open)
+                latents = aggregated.repeat_interleave(k, dim=1)  # [B, N*k, D]
         return levels
 
     def _check_depth(self, depth: int | None) -> int:
@@ -206,17 +227,5 @@ class CascadeActor(TensorDictModule):
     def forward(self, tensordict: TensorDictBase, *args, **kwargs) -> TensorDictBase:
         missing = [key for key in self.in_keys if tensordict.get(key, None) is None]
         if missing:
-            present = tensordict.keys(include_nested=True, leaves_only=True)
-            expected = {k: self._expected_shape(k) for k in missing}
-            raise ValueError(
-                f"missing observation keys {missing} (expected shapes {expected}); "
-                f"the tensordict has {sorted(present, key=str)}"
-            )
+            raise missing_keys_error(missing, self.policy.input_shapes(), tensordict)
         return super().forward(tensordict, *args, **kwargs)
-
-    def _expected_shape(self, key: NestedKey) -> str:
-        encoder = self.policy.observation_encoder
-        if key in encoder.camera_shapes:
-            return f"[..., 3, {', '.join(map(str, encoder.camera_shapes[key]))}] uint8"
-        dim = encoder.state_shapes.get(key, self.policy.action_dim)
-        return f"[..., {dim}]"

@@ -55,8 +55,9 @@ def load_checkpoint(
     try:
         payload = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as error:  # truncated zip, foreign pickle, ...
+        reason = str(error).strip().splitlines()[0] if str(error).strip() else ""
         raise CheckpointError(
-            f"{path}: not a readable checkpoint ({type(error).__name__}: {error})"
+            f"{path}: not a readable checkpoint ({type(error).__name__}: {reason})"
         ) from error
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not an rcp checkpoint (no {FORMAT!r} marker)")

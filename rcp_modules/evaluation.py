@@ -17,6 +17,7 @@ from rcp_modules.execution import TemporalEnsembleActor, chunk_executor
 from rcp_modules.keys import OBSERVATION, SUCCESS, camera_name
 
 EXECUTIONS = ("ensemble", "open_loop", "receding")
+BACKENDS = ("torch", "onnx")
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -136,8 +137,11 @@ class EvalConfig:
     workers: int = 1
     video: bool = False
     video_episodes: int = 3
+    backend: str = "torch"
 
     def __post_init__(self) -> None:
+        if self.backend not in BACKENDS:
+            raise ValueError(f"eval.backend must be one of {BACKENDS}, got {self.backend!r}")
         if self.episodes < 1:
             raise ValueError(f"eval.episodes must be >= 1, got {self.episodes}")
         if self.workers < 1 or self.workers > self.episodes:
@@ -160,19 +164,23 @@ def _policy_episodes(
     seeds,
     progress,
     video_dir=None,
+    onnx_path: Path | None = None,
+    threads: int | None = None,
 ) -> tuple:
-    from rcp_modules.cascade import CascadeActor
-    from rcp_modules.training import PolicySpec
-
-    spec = PolicySpec(**spec)
-    policy = spec.build()
-    policy.load_state_dict(state_dict)
-    policy.eval()
-    horizon = policy.tree.horizon
-
     def make_actor():
+        if config.backend == "onnx":
+            from rcp_modules.onnx_policy import OnnxPolicy
+
+            chunker = OnnxPolicy(onnx_path, threads)
+        else:
+            from rcp_modules.cascade import CascadeActor
+            from rcp_modules.training import PolicySpec
+
+            policy = PolicySpec(**spec).build()
+            policy.load_state_dict(state_dict)
+            chunker = CascadeActor(policy.eval())
         return executor(
-            CascadeActor(policy), config.execution, horizon, config.decay, config.replan_every
+            chunker, config.execution, chunker_horizon(chunker), config.decay, config.replan_every
         )
 
     video_dir = video_dir if config.video else None
@@ -186,10 +194,26 @@ def _policy_episodes(
     )
 
 
+def chunker_horizon(chunker: TensorDictModuleBase) -> int:
+    """Actions per chunk of a :class:`CascadeActor` or an :class:`OnnxPolicy` (full depth only)."""
+    policy = getattr(chunker, "policy", None)
+    if policy is not None:
+        return policy.tree.horizon
+    meta = chunker.metadata
+    if meta.get("depth") != meta.get("model_depth"):
+        raise ValueError(
+            f"{chunker.path}: exported at depth {meta.get('depth')} of {meta.get('model_depth')}; "
+            "its chunk holds coarse anchors, not consecutive actions: export the full depth to act"
+        )
+    return chunker.horizon
+
+
 def _worker(args) -> tuple:
     torch.set_num_threads(1)
-    spec, state_dict, env_kwargs, config, seeds, video_dir = args
-    return _policy_episodes(spec, state_dict, env_kwargs, config, seeds, False, video_dir)
+    spec, state_dict, env_kwargs, config, seeds, video_dir, onnx_path = args
+    return _policy_episodes(
+        spec, state_dict, env_kwargs, config, seeds, False, video_dir, onnx_path, threads=1
+    )
 
 
 def evaluate_policy(
@@ -199,15 +223,20 @@ def evaluate_policy(
     config: EvalConfig,
     progress: bool = True,
     video_dir: Path | None = None,
+    onnx_path: Path | None = None,
 ) -> EvalResult:
     """Evaluate a trained policy on ``config.seeds``, in ``config.workers`` processes.
 
-    Worker ``i`` runs seeds ``i, i + workers, ...``; results are put back in seed order.
+    With ``config.backend == "onnx"`` the actor runs ``onnx_path`` (an export of the same
+    policy) on onnxruntime instead of PyTorch. Worker ``i`` runs seeds ``i, i + workers, ...``;
+    results are put back in seed order.
     """
+    if config.backend == "onnx" and onnx_path is None:
+        raise ValueError("eval.backend='onnx' needs the exported model (onnx_path)")
     seeds = config.seeds
     if config.workers == 1:
         successes, lengths = _policy_episodes(
-            spec, state_dict, env_kwargs, config, seeds, progress, video_dir
+            spec, state_dict, env_kwargs, config, seeds, progress, video_dir, onnx_path
         )
         return EvalResult.from_episodes(seeds, successes, lengths)
     import multiprocessing as mp
@@ -215,7 +244,7 @@ def evaluate_policy(
 
     chunks = [seeds[i :: config.workers] for i in range(config.workers)]
     jobs = [
-        (spec, state_dict, env_kwargs, config, chunk, video_dir if i == 0 else None)
+        (spec, state_dict, env_kwargs, config, chunk, video_dir if i == 0 else None, onnx_path)
         for i, chunk in enumerate(chunks)
     ]
     with ProcessPoolExecutor(config.workers, mp_context=mp.get_context("spawn")) as pool:

@@ -88,8 +88,22 @@ class TemporalEnsembleActor(TensorDictModuleBase):
         return (weights.unsqueeze(-1) * current).sum(-2)
 
 
+class ChunkExecutor(MultiStepActorWrapper):
+    """TorchRL's ``MultiStepActorWrapper``, also for envs without a batch dimension.
+
+    The wrapper caches a chunk ``[*B, H, A]`` and indexes its time axis at ``dim=len(B)``; for an
+    unbatched tensordict it filters with a 0-d mask, which adds a batch dimension of one to the
+    cached chunk and then fails its own shape check. Unbatched tensordicts run as a batch of one.
+    """
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if tensordict.batch_dims:
+            return super().forward(tensordict)
+        return tensordict.update(super().forward(tensordict.unsqueeze(0)).squeeze(0))
+
+
 def chunk_executor(
     actor: TensorDictModuleBase, horizon: int, replan_every: int | None = None
-) -> MultiStepActorWrapper:
+) -> ChunkExecutor:
     """Open-loop (``replan_every=None``: execute the whole chunk) or receding-horizon execution."""
-    return MultiStepActorWrapper(actor, n_steps=horizon, replan_interval=replan_every)
+    return ChunkExecutor(actor, n_steps=horizon, replan_interval=replan_every)

@@ -3,15 +3,18 @@
 Per segment it reads ``[level, latent, start, end, mask x (k-1)]`` (``k+3`` tokens whatever the
 horizon), runs ``N`` blocks of self-attention (within the segment), cross-attention to the
 observation tokens and a feed-forward network, and returns the ``k`` features at the start and
-mask positions. All segments of a call share one projection of the observation keys/values.
+mask positions. The observation keys/values of each block are projected once per observation
+(:meth:`RecursiveGenerator.project_memory`) and shared by every segment of every level.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 from torch import Tensor, nn
 
-from rcp_modules.layers import FeedForward, MultiHeadAttention
+from rcp_modules.layers import FeedForward, KeyValue, MultiHeadAttention
 
 LEVEL, LATENT, START, END, FIRST_MASK = range(5)
 
@@ -29,15 +32,17 @@ class GeneratorBlock(nn.Module):
         self.ffn = FeedForward(dim, ffn_dim, dropout)
         self.drop = nn.Dropout(dropout)
 
-    def forward(self, x: Tensor, memory: Tensor) -> Tensor:
-        """``x`` ``[B, N, P, D]`` (N segments of P tokens), ``memory`` ``[B, T, D]``."""
+    def forward(self, x: Tensor, memory_kv: KeyValue) -> Tensor:
+        """``x`` ``[B, N, P, D]`` (N segments of P tokens); ``memory_kv`` this block's projected
+        observation keys/values, 2 x ``[B, h, T, D/h]``."""
         b, n, p, d = x.shape
         h = self.self_attn(self.norm_self(x).reshape(b * n, p, d))  # [B*N, P, D]
         x = x + self.drop(h.reshape(b, n, p, d))
         # Cross-attention treats each query on its own: all N*P queries of a batch element attend
         # to one projection of that element's observation tokens.
-        kv = self.cross_attn.project_kv(memory)  # 2 x [B, h, T, D/h]
-        h = self.cross_attn.attend(self.norm_cross(x).reshape(b, n * p, d), kv)  # [B, N*P, D]
+        h = self.cross_attn.attend(
+            self.norm_cross(x).reshape(b, n * p, d), memory_kv
+        )  # [B, N*P, D]
         x = x + self.drop(h.reshape(b, n, p, d))
         return x + self.drop(self.ffn(self.norm_ffn(x)))
 
@@ -92,9 +97,13 @@ class RecursiveGenerator(nn.Module):
         fixed = torch.stack([level_tok, latent, start, end], dim=2)  # [B, N, 4, D]
         return torch.cat([fixed, masks], dim=2) + self.position  # [B, N, k+3, D]
 
+    def project_memory(self, memory: Tensor) -> list[KeyValue]:
+        """Every block's cross-attention keys/values of the observation tokens ``[B, T, D]``."""
+        return [block.cross_attn.project_kv(memory) for block in self.blocks]
+
     def forward(
         self,
-        memory: Tensor,
+        memory_kv: Sequence[KeyValue],
         level: int | Tensor,
         start: Tensor,
         end: Tensor,
@@ -104,7 +113,7 @@ class RecursiveGenerator(nn.Module):
         """The waypoint latent ``z^l`` ``[B, N, k, D]`` of ``N`` segments in one call.
 
         Args:
-            memory: observation tokens ``[B, T, D]``.
+            memory_kv: :meth:`project_memory` of the observation tokens.
             level: the level of every segment (an int), or ``[B, N]`` levels.
             start: embedded start anchors ``[B, N, D]``.
             end: embedded end anchors ``[B, N, D]``; replaced by the open-end token where open.
@@ -112,7 +121,7 @@ class RecursiveGenerator(nn.Module):
             latent: parent latents ``[B, N, D]``; ``None`` for the null token.
         """
         x = self.tokens(level, start, end, end_is_open, latent)
-        for block in self.blocks:
-            x = block(x, memory)
+        for block, kv in zip(self.blocks, memory_kv, strict=True):
+            x = block(x, kv)
         x = self.norm(x)
         return torch.cat([x[:, :, START : START + 1], x[:, :, FIRST_MASK:]], dim=2)  # [B, N, k, D]

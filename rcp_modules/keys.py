@@ -32,3 +32,22 @@ def camera_key(camera: str) -> tuple[str, str]:
 def key_name(key: str | tuple[str, ...]) -> str:
     """How a key is written in messages: as the user would type it, e.g. ``('observation', 'x')``."""
     return repr(key)
+
+
+FLAT_SEPARATOR = "."
+
+
+def flat_name(key: str | tuple[str, ...]) -> str:
+    """A key as one string, e.g. ``"observation.robot0_eef_pos"`` (the ONNX input names)."""
+    parts = (key,) if isinstance(key, str) else tuple(key)
+    if any(FLAT_SEPARATOR in part for part in parts):
+        raise ValueError(
+            f"key {key!r}: a part contains {FLAT_SEPARATOR!r}, which flat names reserve"
+        )
+    return FLAT_SEPARATOR.join(parts)
+
+
+def nested_key(name: str) -> str | tuple[str, ...]:
+    """The inverse of :func:`flat_name`."""
+    parts = tuple(name.split(FLAT_SEPARATOR))
+    return parts[0] if len(parts) == 1 else parts

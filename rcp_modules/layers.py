@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+
+KeyValue = tuple[Tensor, Tensor]
+"""Projected attention keys and values, each ``[B, h, T, D/h]`` (``[B, T, D]`` in an ONNX export)."""
 
 
 class MultiHeadAttention(nn.Module):
@@ -23,13 +27,21 @@ class MultiHeadAttention(nn.Module):
         b, t, d = x.shape
         return x.view(b, t, self.num_heads, d // self.num_heads).transpose(1, 2)  # [B, h, T, D/h]
 
-    def project_kv(self, memory: Tensor) -> tuple[Tensor, Tensor]:
+    def project_kv(self, memory: Tensor) -> KeyValue:
         """Keys and values ``[B, h, T, D/h]`` of ``memory`` ``[B, T, D]``."""
         key, value = self.key_value(memory).chunk(2, dim=-1)
+        if torch.onnx.is_in_onnx_export():
+            return key, value  # the ONNX Attention op splits the heads itself
         return self._split_heads(key), self._split_heads(value)
 
-    def attend(self, x: Tensor, kv: tuple[Tensor, Tensor]) -> Tensor:
+    def attend(self, x: Tensor, kv: KeyValue) -> Tensor:
         """Queries from ``x`` ``[B, Q, D]`` attend to projected keys/values; returns ``[B, Q, D]``."""
+        if torch.onnx.is_in_onnx_export():
+            # One opset-23 Attention node on [B, Q, D] / [B, T, D]: no head reshapes in the graph.
+            h = self.num_heads
+            return self.out(
+                torch.onnx.ops.attention(self.query(x), *kv, q_num_heads=h, kv_num_heads=h)[0]
+            )
         b, q, d = x.shape
         query = self._split_heads(self.query(x))
         dropout = self.dropout if self.training else 0.0

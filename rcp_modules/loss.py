@@ -157,7 +157,10 @@ class RCPLoss(LossModule):
         starts = gather_waypoints(actions, start_index)  # [B, m, A]
         starts = torch.where((level == 0).unsqueeze(-1), anchor.unsqueeze(1), starts)
         ends = gather_waypoints(actions, end_index)  # [B, m, A]
-        predicted, _ = self.policy.refine(memory, level, starts, ends, end_is_open | dropped, None)
+        memory_kv = self.policy.generator.project_memory(memory)
+        predicted, _ = self.policy.refine(
+            memory_kv, level, starts, ends, end_is_open | dropped, None, aggregate=False
+        )
         return masked_l1(
             predicted, gather_waypoints(actions, outputs), gather_waypoints(valid, outputs)
         )

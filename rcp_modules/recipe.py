@@ -19,6 +19,7 @@ from rcp_modules.data.collect import CollectConfig, collect
 from rcp_modules.data.robomimic import demo_names
 from rcp_modules.evaluation import EvalConfig, evaluate_policy
 from rcp_modules.keys import ANCHOR_NAME, camera_name
+from rcp_modules.onnx_export import export_and_check, random_observations
 from rcp_modules.presets import preset
 from rcp_modules.training import PolicySpec, TrainConfig, Trainer, fit_normalization
 
@@ -110,6 +111,37 @@ def observation_names(cfg: DictConfig) -> tuple[list[str], list[str]]:
     return state, [camera_name(camera) for camera in cfg.obs.cameras]
 
 
+def env_kwargs(cfg: DictConfig, evaluation: bool = False) -> dict[str, Any]:
+    """``RobosuiteEnv`` arguments of the run (``eval.horizon`` replaces the horizon for evaluation)."""
+    horizon = cfg.env.horizon
+    if evaluation and cfg.get("eval") is not None and cfg.eval.get("horizon"):
+        horizon = cfg.eval.horizon
+    return {
+        "task": cfg.env.name,
+        "robot": cfg.env.robot,
+        "action_space": cfg.env.action_space,
+        "cameras": list(cfg.obs.cameras),
+        "image_size": cfg.obs.image_size,
+        "horizon": horizon,
+    }
+
+
+def model_config(cfg: DictConfig):
+    return preset(cfg.model.preset, **OmegaConf.to_container(cfg.model.overrides))
+
+
+def untrained_spec(cfg: DictConfig) -> PolicySpec:
+    """The policy spec of a run, with observation shapes read from the env (no demos needed)."""
+    from rcp_modules.envs import RobosuiteEnv
+
+    env = RobosuiteEnv(**env_kwargs(cfg))
+    try:
+        example = env.fake_tensordict()
+    finally:
+        env.close()
+    return PolicySpec.from_data(model_config(cfg), example, *observation_names(cfg))
+
+
 def save_training_curve(metrics: MetricsLog, path: Path) -> None:
     import matplotlib
 
@@ -145,7 +177,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
     )
     eval_options = OmegaConf.to_container(cfg.eval).items()
     eval_cfg = EvalConfig(**{k: v for k, v in eval_options if k in EVAL_KEYS and v is not None})
-    model_cfg = preset(cfg.model.preset, **OmegaConf.to_container(cfg.model.overrides))
+    model_cfg = model_config(cfg)
     random.seed(cfg.seed)
     np.random.seed(cfg.seed)
     torch.manual_seed(cfg.seed)
@@ -180,18 +212,24 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
     metrics.close()
     save_training_curve(metrics, out_dir / "training_curve.png")
 
-    env_kwargs = {
-        "task": cfg.env.name,
-        "robot": cfg.env.robot,
-        "action_space": cfg.env.action_space,
-        "cameras": list(cfg.obs.cameras),
-        "image_size": cfg.obs.image_size,
-        "horizon": cfg.eval.get("horizon") or cfg.env.horizon,
-    }
+    onnx_path, export = None, None
+    if eval_cfg.backend == "onnx":
+        onnx_path = out_dir / "policy.onnx"
+        export = export_and_check(
+            trainer.policy,
+            onnx_path,
+            trainer.policy.config.depth,
+            {"random": random_observations(trainer.policy, 100)},
+        )
     start = time.perf_counter()
-    videos = out_dir / "videos"
     result = evaluate_policy(
-        spec.to_dict(), trainer.policy.state_dict(), env_kwargs, eval_cfg, progress, videos
+        spec.to_dict(),
+        trainer.policy.state_dict(),
+        env_kwargs(cfg, evaluation=True),
+        eval_cfg,
+        progress,
+        out_dir / "videos",
+        onnx_path,
     )
     results = {
         "success_rate": result.success_rate,
@@ -206,17 +244,25 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
         "obs": cfg.obs.name,
         "model": cfg.model.preset,
         "execution": eval_cfg.execution,
+        "backend": eval_cfg.backend,
         "demos": str(path),
         "n_train_windows": len(train),
         "episodes": {"seeds": result.seeds, "success": result.successes, "length": result.lengths},
     }
+    if export is not None:
+        results["onnx"] = {
+            "model": str(onnx_path),
+            "max_abs_err": export["max_abs_err"],
+            **{k: export["latency_batch1"][k] for k in ("torch_eager_ms", "onnxruntime_ms")},
+        }
     (out_dir / "results.json").write_text(json.dumps(results, indent=2))
     return results
 
 
 def summary(results: dict[str, Any]) -> str:
     return (
-        f"{results['env']} obs={results['obs']} model={results['model']}: success "
+        f"{results['env']} obs={results['obs']} model={results['model']} "
+        f"backend={results.get('backend', 'torch')}: success "
         f"{results['success_rate']:.0%} ({sum(results['episodes']['success'])}/{results['n_episodes']}, "
         f"95% CI [{results['ci95_low']:.2f}, {results['ci95_high']:.2f}]), mean episode length "
         f"{results['mean_episode_length']:.1f}; {results['train_steps']} steps in {results['train_wall_s']:.0f} s, "

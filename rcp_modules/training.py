@@ -20,7 +20,7 @@ from torchrl.data import TensorDictReplayBuffer
 from tqdm import tqdm
 
 from rcp_modules.cascade import RecursiveCascadePolicy
-from rcp_modules.checkpoint import load_checkpoint, save_checkpoint
+from rcp_modules.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from rcp_modules.keys import ACTION, OBSERVATION, observation_key
 from rcp_modules.loss import RCPLoss
 from rcp_modules.normalize import compute_stats
@@ -98,6 +98,16 @@ class PolicySpec:
             "state": self.state,
             "cameras": self.cameras,
         }
+
+
+def load_policy(path: str | Path) -> tuple[RecursiveCascadePolicy, dict[str, Any]]:
+    """The trained policy of a checkpoint (in eval mode) and the checkpoint's payload."""
+    payload = load_checkpoint(path)
+    if not isinstance(payload.get("spec"), dict) or not isinstance(payload.get("model"), dict):
+        raise CheckpointError(f"{path}: an rcp checkpoint without a policy ('spec' and 'model')")
+    policy = PolicySpec(**payload["spec"]).build()
+    policy.load_state_dict(payload["model"])
+    return policy.eval(), payload
 
 
 def fit_normalization(policy: RecursiveCascadePolicy, train: TensorDict) -> None:

@@ -56,3 +56,20 @@ def check_batch(keys: Sequence[NestedKey], batch_shapes: Sequence[torch.Size]) -
         f"{key_name(k)}: {_shape(list(s))}" for k, s in zip(keys, batch_shapes, strict=True)
     )
     raise ValueError(f"observations disagree on their batch dimensions ({listed})")
+
+
+def missing_keys_error(
+    missing: Sequence[NestedKey],
+    shapes: dict[NestedKey, tuple[tuple[int, ...], torch.dtype]],
+    tensordict,
+) -> ValueError:
+    """The error for observations a policy needs and a tensordict lacks."""
+    expected = {
+        k: f"{_shape(['...', *shapes[k][0]])} {str(shapes[k][1]).removeprefix('torch.')}"
+        for k in missing
+    }
+    present = sorted(tensordict.keys(include_nested=True, leaves_only=True), key=str)
+    return ValueError(
+        f"missing observation keys {list(missing)} (expected {expected}); "
+        f"the tensordict has {present}"
+    )

@@ -17,12 +17,13 @@ def encoded(policy, td):
 def per_segment_unroll(policy, memory, anchor, depth):
     """Paper Alg. 3 one segment at a time, written independently of ``split_segments``."""
     k = policy.config.k
+    memory_kv = policy.generator.project_memory(memory)
     segments = [(anchor[:, None], anchor[:, None], True, None)]  # start, end, open, latent
     for level in range(depth):
         children, outputs = [], []
         for start, end, is_open, latent in segments:
             waypoints, aggregated = policy.refine(
-                memory, level, start, end, torch.tensor([is_open]), latent
+                memory_kv, level, start, end, torch.tensor([is_open]), latent
             )
             outputs.append(waypoints)  # [B, 1, k, A]
             for i in range(k):
@@ -66,11 +67,12 @@ def test_conditional_independence(level):
     k, depth, j = 3, 3, 0 if level == 0 else 2
     policy = tiny_policy(k=k, depth=depth).eval()
     memory, anchor = encoded(policy, observation_batch(2))
+    memory_kv = policy.generator.project_memory(memory)
 
     def run_from(starts, ends, end_is_open, latents):
         outputs = []
         for lv in range(level, depth):
-            waypoints, aggregated = policy.refine(memory, lv, starts, ends, end_is_open, latents)
+            waypoints, aggregated = policy.refine(memory_kv, lv, starts, ends, end_is_open, latents)
             outputs.append(waypoints)
             starts, ends, end_is_open = split_segments(waypoints, ends, end_is_open)
             latents = aggregated.repeat_interleave(k, dim=1)
@@ -80,7 +82,7 @@ def test_conditional_independence(level):
         starts = ends = anchor[:, None]
         end_is_open, latents = policy.tree.end_is_open(0), None
         for lv in range(level):
-            waypoints, aggregated = policy.refine(memory, lv, starts, ends, end_is_open, latents)
+            waypoints, aggregated = policy.refine(memory_kv, lv, starts, ends, end_is_open, latents)
             starts, ends, end_is_open = split_segments(waypoints, ends, end_is_open)
             latents = aggregated.repeat_interleave(k, dim=1)
         base = run_from(starts, ends, end_is_open, latents)

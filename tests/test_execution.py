@@ -67,6 +67,22 @@ def test_chunk_executor_replays_the_chunk():
     assert actions == [10.0, 11.0, 12.0, 13.0, 20.0]
 
 
+@pytest.mark.parametrize(
+    ("replan_every", "expected"), [(None, [10, 11, 12, 13, 20]), (2, [10, 11, 20, 21, 30])]
+)
+def test_chunk_executor_unbatched_env(replan_every, expected):
+    """A single env's tensordict has no batch dimension (TorchRL's wrapper alone fails there)."""
+    executor = chunk_executor(ScriptedChunks(4), horizon=4, replan_every=replan_every)
+    td = TensorDict({"obs": torch.zeros(1), "is_init": torch.tensor([True])}, [])
+    actions = []
+    for _ in range(5):
+        td = executor(td)
+        assert td[ACTION].shape == (2,) and td.batch_size == ()
+        actions.append(td[ACTION][0].item())
+        td["is_init"] = torch.tensor([False])
+    assert actions == expected
+
+
 def test_run_episodes_saves_videos_of_camera_frames(tmp_path):
     import imageio.v2 as imageio
     from tensordict.nn import TensorDictModule

@@ -74,10 +74,15 @@ def test_tiny_end_to_end_run_writes_all_outputs(tmp_path):
         "train.steps=8",
         f"resume={run_dir / 'checkpoint.pt'}",
         f"hydra.run.dir={resumed_dir}",
+        "eval.backend=onnx",  # and evaluates through onnxruntime, in the 2 worker processes
     ]
     done = subprocess.run(resume, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
-    assert json.loads((resumed_dir / "results.json").read_text())["train_steps"] == 8
+    resumed = json.loads((resumed_dir / "results.json").read_text())
+    assert resumed["train_steps"] == 8 and resumed["backend"] == "onnx"
+    assert resumed["episodes"]["seeds"] == results["episodes"]["seeds"]
+    assert resumed["onnx"]["max_abs_err"] <= 1e-4
+    assert (resumed_dir / "policy.onnx").is_file() and (resumed_dir / "policy.json").is_file()
     steps = [
         int(line.split(",")[0])
         for line in (resumed_dir / "metrics.csv").read_text().splitlines()[1:]
@@ -195,6 +200,10 @@ def test_wilson_interval_hand_values():
             r"eval.workers must be in \[1, eval.episodes=2\]",
         ),
         (lambda: EvalConfig(execution="chunky"), "eval.execution"),
+        (
+            lambda: EvalConfig(backend="tensorrt"),
+            r"eval.backend must be one of \(.torch., .onnx.\)",
+        ),
     ],
 )
 def test_out_of_range_config(make, match):

@@ -82,3 +82,20 @@ def load_windows(
 ) -> TensorDict:
     """Read a robomimic file's ``split`` and build its windows (see :func:`window_dataset`)."""
     return window_dataset(read_robomimic(path, obs_keys, split, action_space_name), horizon)
+
+
+def load_observations(
+    path: str | Path,
+    obs_keys: Sequence[str],
+    n: int,
+    split: str | None = None,
+    action_space_name: str | None = "joint_position",
+) -> TensorDict:
+    """``n`` steps spread evenly over a robomimic file's ``split``: a TensorDict ``[n]`` of
+    ``"observation"`` entries (the anchor included)."""
+    episodes = read_robomimic(path, obs_keys, split, action_space_name)
+    steps = torch.cat([episode_tensordict(ep, i) for i, ep in enumerate(episodes)])
+    if len(steps) < n:
+        raise ValueError(f"{path}: {len(steps)} steps in split {split!r}, fewer than {n}")
+    index = torch.linspace(0, len(steps) - 1, n).round().long()
+    return steps[index].select(OBSERVATION)

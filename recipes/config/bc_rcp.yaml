@@ -46,5 +46,6 @@ eval:
   horizon: null       # steps before an evaluation episode is truncated; null: env.horizon
   video: false        # with a camera (obs=rgb): save the first video_episodes episodes as mp4
   video_episodes: 3
+  backend: torch      # torch | onnx: export policy.onnx (full depth) and act with onnxruntime
 
 progress: true

@@ -1,0 +1,71 @@
+"""Latency per action chunk at batch 1: torch eager against onnxruntime, per preset/obs/depth.
+
+    python benchmarks/onnx_latency.py                 # the table in docs/export.md
+    python benchmarks/onnx_latency.py --only base/state/2
+
+Runs ``export/to_onnx.py --verify`` for each configuration (untrained weights: latency does not
+depend on their values) and prints one markdown row per export from its ``.json`` record.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = [
+    ("small", "state", 1),
+    ("small", "state", 2),
+    ("base", "state", 1),
+    ("base", "state", 2),
+    ("large", "state", 3),
+    ("small", "rgb", 2),
+    ("base", "rgb224", 2),
+]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", nargs="*", help="preset/obs/depth entries, e.g. base/state/2")
+    parser.add_argument("--out-dir", type=Path, default=ROOT / "outputs" / "onnx")
+    args = parser.parse_args()
+    configs = CONFIGS
+    if args.only:
+        configs = [(p, o, int(d)) for p, o, d in (entry.split("/") for entry in args.only)]
+    rows = []
+    for preset, obs, depth in configs:
+        out = args.out_dir / f"rcp_{preset}_{obs}_Lift_depth{depth}.onnx"
+        command = [
+            sys.executable,
+            str(ROOT / "export" / "to_onnx.py"),
+            f"--preset={preset}",
+            f"--obs={obs}",
+            f"--depth={depth}",
+            "--verify",
+            f"--out={out}",
+        ]
+        subprocess.run(command, check=True, capture_output=True, text=True)
+        record = json.loads(out.with_suffix(".json").read_text())
+        t = record["latency_batch1"]
+        rows.append(
+            f"| {preset} | {obs} | {depth} | {record['output']['shape'][1]} | "
+            f"{t['torch_eager_ms']:.2f} | {t['onnxruntime_ms']:.2f} | {t['speedup']:.2f}x | "
+            f"{record['max_abs_err']:.1e} |"
+        )
+        print(rows[-1], flush=True)
+    print(
+        f"\nmachine: {t['machine']}; threads: torch {t['torch_threads']}, onnxruntime "
+        f"{t['onnxruntime_intra_op_threads']}; {t['timed_calls']} timed calls each; {t['method']}"
+    )
+    print(
+        "\n| preset | obs | depth | chunk rows | torch eager ms | onnxruntime ms | speed-up | max abs err (100 random obs) |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    print("\n".join(rows))
+
+
+if __name__ == "__main__":
+    main()

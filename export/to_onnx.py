@@ -1,0 +1,147 @@
+"""Export a Recursive Cascade Policy, unrolled to a fixed depth, as one ONNX graph.
+
+    python export/to_onnx.py --depth 2                                  # untrained small preset
+    python export/to_onnx.py --depth 2 --preset base --obs rgb          # untrained, one camera
+    python export/to_onnx.py --checkpoint outputs/<run>/checkpoint.pt --depth 2 --verify
+
+Writes ``<out>.onnx`` and ``<out>.json`` (inputs, output, opset, parity, latency). ``--verify``
+compares onnxruntime with PyTorch on 100 random and 100 dataset observations at batch 1 and 8
+and exits non-zero above 1e-4 (raw action units). Docs: docs/export.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "recipes" / "config"
+TOLERANCE = 1e-4
+N_OBSERVATIONS = 100
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog="to_onnx.py", description=__doc__, formatter_class=argparse.RawTextHelpFormatter
+    )
+    parser.add_argument("--depth", type=int, help="cascade depth to unroll (default: the model's)")
+    parser.add_argument("--checkpoint", type=Path, help="a checkpoint.pt of recipes/bc_rcp.py")
+    parser.add_argument("--out", type=Path, help="the .onnx to write (default: see docs)")
+    parser.add_argument("--preset", default="small", help="without --checkpoint: small|base|large")
+    parser.add_argument("--obs", default="state", help="without --checkpoint: state|rgb|rgb224")
+    parser.add_argument(
+        "--env", default="Lift", help="without --checkpoint: the observation layout"
+    )
+    parser.add_argument(
+        "--verify", action="store_true", help="check parity on 100+100 observations"
+    )
+    parser.add_argument(
+        "--data", type=Path, help="robomimic HDF5 for --verify (default: the run's)"
+    )
+    parser.add_argument(
+        "--threads", type=int, help="torch and onnxruntime threads (default: torch's)"
+    )
+    parser.add_argument("--timing-calls", type=int, default=200, help="timed calls per runtime")
+    return parser.parse_args(argv)
+
+
+def recipe_config(env: str, preset: str, obs: str):
+    """The recipe's configuration for an env/preset/obs choice (the same files bc_rcp.py reads)."""
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(str(CONFIG_DIR), version_base=None):
+        return compose("bc_rcp", [f"env={env}", f"model={preset}", f"obs={obs}"])
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    import torch
+    from omegaconf import OmegaConf
+
+    from rcp_modules.onnx_export import export_and_check, random_observations
+    from rcp_modules.training import load_policy
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if args.checkpoint:
+        policy, payload = load_policy(args.checkpoint)
+        if "config" not in payload:
+            raise ValueError(f"{args.checkpoint}: no recipe config in the checkpoint")
+        cfg = OmegaConf.create(payload["config"])
+        default_out = args.checkpoint.parent / "policy_depth{depth}.onnx"
+    else:
+        from rcp_modules.recipe import untrained_spec
+
+        cfg = recipe_config(args.env, args.preset, args.obs)
+        policy = untrained_spec(cfg).build().eval()
+        default_out = (
+            Path("outputs/onnx") / f"rcp_{args.preset}_{args.obs}_{args.env}_depth{{depth}}.onnx"
+        )
+    depth = policy.config.depth if args.depth is None else args.depth
+    policy._check_depth(depth)
+    out = args.out or Path(str(default_out).format(depth=depth))
+
+    observations = None
+    if args.verify:
+        generator = torch.Generator().manual_seed(0)
+        observations = {"random": random_observations(policy, N_OBSERVATIONS, generator)}
+        data = args.data
+        if data is None and args.checkpoint:
+            from rcp_modules.recipe import demo_file
+
+            data = demo_file(cfg)
+        if data is not None:
+            from rcp_modules.data.buffer import load_observations
+            from rcp_modules.keys import ANCHOR_NAME
+            from rcp_modules.recipe import observation_names
+
+            if not Path(data).is_file():
+                raise FileNotFoundError(f"{data}: no dataset for --verify (pass --data PATH)")
+            state, cameras = observation_names(cfg)
+            steps = load_observations(
+                data, [*state, *cameras, ANCHOR_NAME], N_OBSERVATIONS, None, cfg.env.action_space
+            )
+            observations["dataset"] = [steps.get(key) for key in policy.in_keys]
+        else:
+            print("--verify: untrained export without --data, random observations only")
+
+    record = export_and_check(
+        policy,
+        out,
+        depth,
+        observations,
+        threads=args.threads,
+        timing_calls=args.timing_calls,
+        tolerance=TOLERANCE,
+    )
+    inputs = ", ".join(f"{i['name']} {i['shape']} {i['dtype']}" for i in record["inputs"])
+    print(f"wrote {out} (opset {record['opset']}, depth {depth} of {record['model_depth']})")
+    print(f"  inputs: {inputs}")
+    print(f"  output: {record['output']['name']} {record['output']['shape']}")
+    if "max_abs_err" in record:
+        sources = ", ".join(f"{s} {p['n']}" for s, p in record["parity"]["sources"].items())
+        print(f"  parity: max abs err {record['max_abs_err']:.2e} ({sources}; batch 1 and 8)")
+    if "latency_batch1" in record:
+        t = record["latency_batch1"]
+        print(
+            f"  batch 1: torch eager {t['torch_eager_ms']:.2f} ms, onnxruntime "
+            f"{t['onnxruntime_ms']:.2f} ms per chunk ({t['speedup']:.2f}x, "
+            f"{t['onnxruntime_intra_op_threads']} threads, median of {t['timed_calls']} calls)"
+        )
+    print(f"  record: {out.with_suffix('.json')}")
+    return 0
+
+
+def run(argv: list[str] | None = None) -> int:
+    """``main`` with bad input reported as one line and exit status 2."""
+    from rcp_modules.checkpoint import CheckpointError
+
+    try:
+        return main(argv)
+    except (ValueError, FileNotFoundError, CheckpointError) as error:
+        print(f"to_onnx.py: error: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(run())
