@@ -1,0 +1,70 @@
+"""FLOPs of one action chunk (batch 1) and this machine's fp32 matrix-product peak.
+
+    python benchmarks/chunk_flops.py
+
+Counts with ``torch.utils.flop_counter`` (matrix products and attention; element-wise work is
+not counted) for each preset and depth with the Lift state layout, then times a 2048x2048
+``torch.mm`` (20 calls after 3 warm-up, median) as the machine's practical sgemm peak; prints
+the GFLOP/s a chunk needs for 3, 5 and 10 ms and that as a share of the peak.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from rcp_modules.cascade import RecursiveCascadePolicy
+from rcp_modules.keys import observation_key
+from rcp_modules.onnx_export import random_observations
+from rcp_modules.presets import preset
+
+LIFT_STATE = {
+    "robot0_eef_pos": 3,
+    "robot0_eef_quat": 4,
+    "robot0_gripper_qpos": 2,
+    "object-state": 10,
+}
+
+
+def chunk_flops(name: str, depth: int) -> int:
+    shapes = {observation_key(k): v for k, v in LIFT_STATE.items()}
+    policy = RecursiveCascadePolicy(preset(name), 8, shapes).eval()
+    inputs = random_observations(policy, 1)
+    with FlopCounterMode(
+        display=False
+    ) as counter:  # (not under no_grad: the counter needs autograd hooks)
+        policy(*inputs, depth=depth)
+    return counter.get_total_flops()
+
+
+def sgemm_peak(n: int = 2048, calls: int = 20) -> float:
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    for _ in range(3):
+        a @ b
+    times = []
+    for _ in range(calls):
+        start = time.perf_counter()
+        a @ b
+        times.append(time.perf_counter() - start)
+    return 2 * n**3 / statistics.median(times) / 1e9
+
+
+def main() -> None:
+    peak = sgemm_peak()
+    print(f"fp32 sgemm 2048x2048, {torch.get_num_threads()} threads: {peak:.0f} GFLOP/s\n")
+    print("| preset | depth | MFLOP per chunk | GFLOP/s for 3 / 5 / 10 ms | share of peak |")
+    print("|---|---|---|---|---|")
+    for name, depth in [("small", 2), ("base", 1), ("base", 2), ("large", 3)]:
+        flops = chunk_flops(name, depth)
+        need = [flops / (ms * 1e-3) / 1e9 for ms in (3, 5, 10)]
+        print(
+            f"| {name} | {depth} | {flops / 1e6:.0f} | {' / '.join(f'{g:.0f}' for g in need)} | "
+            f"{' / '.join(f'{g / peak:.0%}' for g in need)} |"
+        )
+
+
+if __name__ == "__main__":
+    main()
