@@ -10,50 +10,24 @@ the GFLOP/s a chunk needs for 3, 5 and 10 ms and that as a share of the peak.
 
 from __future__ import annotations
 
-import statistics
-import time
-
 import torch
-from torch.utils.flop_counter import FlopCounterMode
 
+from rcp_modules.benchmarking import LIFT_STATE, count_flops, sgemm_peak_gflops
 from rcp_modules.cascade import RecursiveCascadePolicy
 from rcp_modules.keys import observation_key
 from rcp_modules.onnx_export import random_observations
 from rcp_modules.presets import preset
-
-LIFT_STATE = {
-    "robot0_eef_pos": 3,
-    "robot0_eef_quat": 4,
-    "robot0_gripper_qpos": 2,
-    "object-state": 10,
-}
 
 
 def chunk_flops(name: str, depth: int) -> int:
     shapes = {observation_key(k): v for k, v in LIFT_STATE.items()}
     policy = RecursiveCascadePolicy(preset(name), 8, shapes).eval()
     inputs = random_observations(policy, 1)
-    with FlopCounterMode(
-        display=False
-    ) as counter:  # (not under no_grad: the counter needs autograd hooks)
-        policy(*inputs, depth=depth)
-    return counter.get_total_flops()
-
-
-def sgemm_peak(n: int = 2048, calls: int = 20) -> float:
-    a, b = torch.randn(n, n), torch.randn(n, n)
-    for _ in range(3):
-        a @ b
-    times = []
-    for _ in range(calls):
-        start = time.perf_counter()
-        a @ b
-        times.append(time.perf_counter() - start)
-    return 2 * n**3 / statistics.median(times) / 1e9
+    return count_flops(lambda: policy(*inputs, depth=depth))
 
 
 def main() -> None:
-    peak = sgemm_peak()
+    peak = sgemm_peak_gflops()
     print(f"fp32 sgemm 2048x2048, {torch.get_num_threads()} threads: {peak:.0f} GFLOP/s\n")
     print("| preset | depth | MFLOP per chunk | GFLOP/s for 3 / 5 / 10 ms | share of peak |")
     print("|---|---|---|---|---|")

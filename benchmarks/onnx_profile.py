@@ -9,16 +9,9 @@ node, so the shares matter more than the absolute times) and prints one row per 
 from __future__ import annotations
 
 import argparse
-import json
-import shutil
-import tempfile
-from collections import Counter
 from pathlib import Path
 
-import numpy as np
-import onnxruntime as ort
-
-from rcp_modules.onnx_policy import session_options
+from rcp_modules.benchmarking import onnx_op_profile
 
 
 def main() -> None:
@@ -27,37 +20,12 @@ def main() -> None:
     parser.add_argument("--calls", type=int, default=300)
     parser.add_argument("--threads", type=int, default=None)
     args = parser.parse_args()
-    options = session_options(args.threads)
-    options.enable_profiling = True
-    workdir = Path(tempfile.mkdtemp(prefix="rcp-ort-profile-"))
-    options.profile_file_prefix = str(workdir / "profile")
-    session = ort.InferenceSession(str(args.model), options, providers=["CPUExecutionProvider"])
-    rng = np.random.default_rng(0)
-    feed = {}
-    for spec in session.get_inputs():
-        shape = [1, *spec.shape[1:]]
-        if spec.type == "tensor(uint8)":
-            feed[spec.name] = rng.integers(0, 256, shape, dtype=np.uint8)
-        else:
-            feed[spec.name] = rng.standard_normal(shape).astype(np.float32)
-    for _ in range(args.calls):
-        session.run(None, feed)
-    profile = Path(session.end_profiling())
-    events = json.loads(profile.read_text())
-    shutil.rmtree(workdir, ignore_errors=True)
-    kernel_us, nodes = Counter(), Counter()
-    for event in events:
-        if event.get("cat") == "Node" and event["name"].endswith("_kernel_time"):
-            kernel_us[event["args"]["op_name"]] += event["dur"]
-            nodes[event["args"]["op_name"]] += 1
-    total = sum(kernel_us.values())
-    print(
-        f"{args.model.name}: {args.calls} calls, {session_options(args.threads).intra_op_num_threads} threads"
-    )
+    rows = onnx_op_profile(args.model, args.calls, args.threads)
+    print(f"{args.model.name}: {args.calls} calls")
     print("| operator | nodes per call | share of kernel time |")
     print("|---|---|---|")
-    for op, us in kernel_us.most_common():
-        print(f"| {op} | {nodes[op] // args.calls} | {us / total:.0%} |")
+    for op, nodes, share in rows:
+        print(f"| {op} | {nodes} | {share:.0%} |")
 
 
 if __name__ == "__main__":

@@ -13,8 +13,6 @@ import io
 import json
 import logging
 import os
-import platform
-import time
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -24,6 +22,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from rcp_modules.benchmarking import interleaved_median_ms, machine
 from rcp_modules.cascade import RecursiveCascadePolicy
 from rcp_modules.keys import ACTION_CHUNK, flat_name
 from rcp_modules.onnx_policy import METADATA_PREFIX
@@ -148,56 +147,23 @@ def max_abs_error(
 
 
 def median_ms(
-    policy: RecursiveCascadePolicy,
-    run_onnx: RunOnnx,
-    depth: int,
-    calls: int = 200,
-    warmup: int = 20,
-    rounds: int = 4,
-    pause_s: float = 0.5,
+    policy: RecursiveCascadePolicy, run_onnx: RunOnnx, depth: int, calls: int = 200
 ) -> dict[str, float]:
-    """Median milliseconds per chunk at batch 1 for torch eager and onnxruntime (and the call counts).
-
-    Both run on the same observation, in ``rounds`` alternating blocks (so that a noisy machine
-    slows both alike), each block after a pause (so that the other runtime's idle threads have
-    stopped spinning) and ``warmup`` untimed calls.
-    """
-    if calls < 1 or warmup < 0 or rounds < 1:
-        raise ValueError(
-            f"calls must be >= 1, warmup >= 0, rounds >= 1; got {calls}, {warmup}, {rounds}"
-        )
+    """Median milliseconds per chunk at batch 1 for torch eager and onnxruntime (and the call
+    counts), on one random observation, with :func:`~rcp_modules.benchmarking.interleaved_median_ms`."""
     policy.eval()
-    inputs = [x[:1] for x in random_observations(policy, 1)]
+    inputs = random_observations(policy, 1)
     arrays = [x.numpy() for x in inputs]
-    runners = {
-        "torch_eager_ms": lambda: policy(*inputs, depth=depth),
-        "onnxruntime_ms": lambda: run_onnx(*arrays),
-    }
-    times: dict[str, list[float]] = {name: [] for name in runners}
-    per_round = -(-calls // rounds)
-    with torch.inference_mode():
-        for _ in range(rounds):
-            for name, run in runners.items():
-                time.sleep(pause_s)
-                for _ in range(warmup):
-                    run()
-                for _ in range(per_round):
-                    start = time.perf_counter()
-                    run()
-                    times[name].append(time.perf_counter() - start)
-    medians = {name: float(np.median(t) * 1e3) for name, t in times.items()}
-    return {**medians, "timed_calls": per_round * rounds, "warmup_calls": warmup * rounds}
-
-
-def machine() -> str:
-    """A short description of this CPU, for benchmark records."""
-    name = platform.processor() or platform.machine()
-    with contextlib.suppress(OSError):
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                name = line.split(":", 1)[1].strip()
-                break
-    return f"{name}, {os.cpu_count()} logical cores, {platform.system()} {platform.machine()}"
+    timed = interleaved_median_ms(
+        {
+            "torch_eager_ms": lambda: policy(*inputs, depth=depth),
+            "onnxruntime_ms": lambda: run_onnx(*arrays),
+        },
+        calls=calls,
+    )
+    medians = {name: t["median_ms"] for name, t in timed.items()}
+    counts = timed["onnxruntime_ms"]
+    return {**medians, "timed_calls": counts["timed_calls"], "warmup_calls": counts["warmup_calls"]}
 
 
 def export_record(

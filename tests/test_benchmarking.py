@@ -1,0 +1,40 @@
+import pytest
+import torch
+
+from rcp_modules.benchmarking import count_flops, interleaved_median_ms, machine, onnx_op_profile
+from rcp_modules.onnx_export import export_onnx
+from tests.helpers import tiny_policy
+
+
+def test_interleaved_timing_alternates_blocks_and_counts_calls():
+    order = []
+    runners = {"a": lambda: order.append("a"), "b": lambda: order.append("b")}
+    timed = interleaved_median_ms(runners, calls=10, warmup=2, rounds=2, pause_s=0.0)
+    assert set(timed) == {"a", "b"}
+    assert all(t["timed_calls"] == 10 and t["warmup_calls"] == 4 for t in timed.values())
+    assert all(t["median_ms"] >= 0 for t in timed.values())
+    assert order == (["a"] * 7 + ["b"] * 7) * 2  # 2 warm-up + 5 timed per block
+    with pytest.raises(ValueError, match="calls must be >= 1"):
+        interleaved_median_ms(runners, calls=0)
+
+
+def test_flop_count_of_a_matrix_product():
+    layer = torch.nn.Linear(64, 32)
+    x = torch.randn(5, 64)
+    assert count_flops(lambda: layer(x)) == 2 * 5 * 64 * 32
+
+
+def test_flops_grow_with_depth():
+    policy = tiny_policy(depth=2).eval()
+    inputs = [torch.randn(1, 8), torch.randn(1, 10)]
+    assert 0 < count_flops(lambda: policy(*inputs, depth=1)) < count_flops(lambda: policy(*inputs))
+
+
+def test_onnx_profile_shares_sum_to_one(tmp_path):
+    path = export_onnx(tiny_policy().eval(), tmp_path / "m.onnx", 1)
+    rows = onnx_op_profile(path, calls=5)
+    ops = {op for op, _, _ in rows}
+    assert {"MatMul", "Attention"} <= ops
+    assert sum(share for _, _, share in rows) == pytest.approx(1.0)
+    assert list(tmp_path.iterdir()) == [path]  # the profiler's file is cleaned up
+    assert "cores" in machine()
