@@ -47,6 +47,12 @@ ROOT = Path(__file__).resolve().parents[1]
 ACTION_DIM = 8
 IMAGE = (224, 224)
 DEPTHS = {4: 1, 16: 2, 64: 3}
+FLOPS_NOTE = (
+    "GFLOP/s counts matrix products, attention and convolutions as `torch.utils.flop_counter` "
+    "does (direct-convolution FLOPs): onnxruntime's convolution kernels do fewer operations, so "
+    "camera rows can show more than 100% of the sgemm peak. ACT and Diffusion rows have no "
+    "FLOP count."
+)
 
 
 def params(*modules: nn.Module) -> int:
@@ -253,6 +259,7 @@ def main() -> None:
             f"| {model} | {backend} | {obs} | {h} | {row['median_ms']:.2f} | "
             f"{row['ms_per_action']:.3f} | {row['hz_per_chunk']:.0f} | {row['params'] / 1e6:.1f} M | {rate} |"
         )
+    lines += ["", FLOPS_NOTE]
     lines += ["", "| goal | measured | holds |", "|---|---|---|"]
     for g in results["goals"]:
         value = f"{g['measured']:.1%}" if "peak" in g["goal"] else f"{g['measured']:.2f}"
