@@ -220,6 +220,20 @@ class Trainer:
         self.policy.train()
         return sum(values) / len(values)
 
+    def train_step(self) -> tuple[TensorDict, torch.Tensor, torch.Tensor]:
+        """One optimiser step on a sampled batch: the losses, their total and the gradient norm."""
+        losses = self.loss(self.train_buffer.sample())
+        loss = total_loss(losses)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.policy.parameters(), self.config.grad_clip)
+        self.optimizer.step()
+        self.scheduler.step()
+        self.step += 1
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"training loss is {loss.item()} at step {self.step}")
+        return losses, loss, grad_norm
+
     def fit(self, progress: bool = True) -> None:
         cfg = self.config
         self.policy.train()
@@ -228,16 +242,7 @@ class Trainer:
         )
         start, start_step = time.perf_counter(), self.step
         while self.step < cfg.steps:
-            losses = self.loss(self.train_buffer.sample())
-            loss = total_loss(losses)
-            self.optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            grad_norm = torch.nn.utils.clip_grad_norm_(self.policy.parameters(), cfg.grad_clip)
-            self.optimizer.step()
-            self.scheduler.step()
-            self.step += 1
-            if not torch.isfinite(loss):
-                raise FloatingPointError(f"training loss is {loss.item()} at step {self.step}")
+            losses, loss, grad_norm = self.train_step()
             elapsed = time.perf_counter() - start
             if self.step % cfg.log_every == 0 or self.step == cfg.steps:
                 for key, value in losses.items():
