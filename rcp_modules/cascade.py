@@ -201,6 +201,15 @@ class RecursiveCascadePolicy(nn.Module):
         anchor = self.action_normalizer(anchor.reshape(-1, self.action_dim))  # [B, A]
         return memory, anchor, batch
 
+    def levels(self, *inputs: Tensor) -> list[Tensor]:
+        """Raw waypoints of every level for inputs ``[B, ...]``: level ``l`` is
+        ``[B, k**(l+1), A]`` at the action steps ``tree.output_indices(l)`` (the last is the chunk)."""
+        memory, anchor, _ = self.prepare(*inputs)
+        return [
+            self.action_normalizer.inverse(waypoints.flatten(1, 2))
+            for waypoints in self.unroll(memory, anchor)
+        ]
+
     def forward(self, *inputs: Tensor, depth: int | None = None) -> Tensor:
         """Raw action chunk ``[..., k**depth, A]``; below full depth, the coarse anchors of that level."""
         memory, anchor, batch = self.prepare(*inputs)

@@ -27,6 +27,16 @@ TRAIN_KEYS = {f for f in TrainConfig.__dataclass_fields__}
 EVAL_KEYS = {f for f in EvalConfig.__dataclass_fields__}
 
 
+def read_metrics(path: Path) -> dict[int, dict[str, float]]:
+    """A run's ``metrics.csv``: step -> {name: value}."""
+    rows: dict[int, dict[str, float]] = {}
+    with open(path, newline="") as f:
+        for row in csv.DictReader(f):
+            step = int(row.pop("step"))
+            rows[step] = {k: float(v) for k, v in row.items() if v != ""}
+    return rows
+
+
 class MetricsLog:
     """Scalars to a TorchRL logger (CSV or wandb) and to one wide ``metrics.csv``."""
 
@@ -53,12 +63,9 @@ class MetricsLog:
 
     def load(self, path: Path) -> None:
         """Earlier rows (a resumed run's ``metrics.csv``), so the file covers the whole run."""
-        if not path.is_file():
-            return
-        with open(path, newline="") as f:
-            for row in csv.DictReader(f):
-                step = int(row.pop("step"))
-                self.rows[step].update({k: float(v) for k, v in row.items() if v != ""})
+        if path.is_file():
+            for step, row in read_metrics(path).items():
+                self.rows[step].update(row)
 
     def close(self) -> None:
         if hasattr(self.logger, "experiment") and hasattr(self.logger.experiment, "finish"):
@@ -142,7 +149,8 @@ def untrained_spec(cfg: DictConfig) -> PolicySpec:
     return PolicySpec.from_data(model_config(cfg), example, *observation_names(cfg))
 
 
-def save_training_curve(metrics: MetricsLog, path: Path) -> None:
+def save_training_curve(rows: dict[int, dict[str, float]], path: Path) -> None:
+    """Training losses and validation L1 against step (log scale) from ``MetricsLog.rows``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -150,7 +158,7 @@ def save_training_curve(metrics: MetricsLog, path: Path) -> None:
 
     fig, ax = plt.subplots(figsize=(6, 4))
     for name in ("train/loss_segment", "train/loss_cascade", "valid/l1_cascade"):
-        points = [(s, r[name]) for s, r in sorted(metrics.rows.items()) if name in r]
+        points = [(s, r[name]) for s, r in sorted(rows.items()) if name in r]
         if points:
             ax.plot(
                 *zip(*points, strict=True),
@@ -210,7 +218,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
     trainer.fit(progress)
     metrics.write()
     metrics.close()
-    save_training_curve(metrics, out_dir / "training_curve.png")
+    save_training_curve(metrics.rows, out_dir / "training_curve.png")
 
     onnx_path, export = None, None
     if eval_cfg.backend == "onnx":

@@ -116,6 +116,15 @@ def test_actor_in_tensordict_any_batch_shape(actor, batch):
     )
 
 
+def test_levels_are_the_shallower_depths(policy):
+    inputs = [observation_batch(2).get(key) for key in policy.in_keys]
+    with torch.no_grad():
+        levels = policy.levels(*inputs)
+        assert [lv.shape for lv in levels] == [(2, 4, ACTION_DIM), (2, 16, ACTION_DIM)]
+        torch.testing.assert_close(levels[0], policy(*inputs, depth=1))
+        torch.testing.assert_close(levels[1], policy(*inputs))
+
+
 def test_shallower_depth_gives_coarse_anchors(policy):
     inputs = [observation_batch(2).get(key) for key in policy.in_keys]
     with torch.no_grad():
