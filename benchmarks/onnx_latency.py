@@ -15,6 +15,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from rcp_modules.benchmarking import markdown_table
+
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = [
     ("small", "state", 1),
@@ -51,20 +53,25 @@ def main() -> None:
         record = json.loads(out.with_suffix(".json").read_text())
         t = record["latency_batch1"]
         rows.append(
-            f"| {preset} | {obs} | {depth} | {record['output']['shape'][1]} | "
-            f"{t['torch_eager_ms']:.2f} | {t['onnxruntime_ms']:.2f} | {t['speedup']:.2f}x | "
-            f"{record['max_abs_err']:.1e} |"
+            [
+                preset,
+                obs,
+                depth,
+                record["output"]["shape"][1],
+                f"{t['torch_eager_ms']:.2f}",
+                f"{t['onnxruntime_ms']:.2f}",
+                f"{t['speedup']:.2f}x",
+                f"{record['max_abs_err']:.1e}",
+            ]
         )
         print(rows[-1], flush=True)
     print(
         f"\nmachine: {t['machine']}; threads: torch {t['torch_threads']}, onnxruntime "
-        f"{t['onnxruntime_intra_op_threads']}; {t['timed_calls']} timed calls each; {t['method']}"
+        f"{t['onnxruntime_intra_op_threads']}; {t['timed_calls']} timed calls each; {t['method']}\n"
     )
-    print(
-        "\n| preset | obs | depth | chunk rows | torch eager ms | onnxruntime ms | speed-up | max abs err (100 random obs) |"
-    )
-    print("|---|---|---|---|---|---|---|---|")
-    print("\n".join(rows))
+    columns = ["preset", "obs", "depth", "chunk rows", "torch eager ms", "onnxruntime ms"]
+    columns += ["speed-up", "max abs err (100 random obs)"]
+    print(markdown_table(columns, rows))
 
 
 if __name__ == "__main__":

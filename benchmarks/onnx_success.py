@@ -20,6 +20,8 @@ from pathlib import Path
 
 import torch
 
+from rcp_modules.benchmarking import markdown_table
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -69,15 +71,20 @@ def main() -> None:
             if a != b
         ]
         rows.append(
-            f"| {t['env']} | {t['obs']} | {sum(t['episodes']['success'])}/{t['n_episodes']} | "
-            f"{sum(o['episodes']['success'])}/{o['n_episodes']} | {len(differ)} | "
-            f"{t['eval_wall_s']:.0f} | {o['eval_wall_s']:.0f} | {o['onnx']['max_abs_err']:.1e} |"
+            [
+                t["env"],
+                t["obs"],
+                f"{sum(t['episodes']['success'])}/{t['n_episodes']}",
+                f"{sum(o['episodes']['success'])}/{o['n_episodes']}",
+                len(differ),
+                f"{t['eval_wall_s']:.0f}",
+                f"{o['eval_wall_s']:.0f}",
+                f"{o['onnx']['max_abs_err']:.1e}",
+            ]
         )
-    print(
-        "| task | obs | torch | onnxruntime | seeds that differ | torch eval s | onnx eval s | max abs err |"
-    )
-    print("|---|---|---|---|---|---|---|---|")
-    print("\n".join(rows))
+    columns = ["task", "obs", "torch", "onnxruntime", "seeds that differ"]
+    columns += ["torch eval s", "onnx eval s", "max abs err"]
+    print(markdown_table(columns, rows))
 
 
 if __name__ == "__main__":

@@ -22,6 +22,12 @@ LIFT_STATE = {
 LIFT_PROPRIO = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")
 
 
+def markdown_table(columns: list[str], rows: list[list[object]]) -> str:
+    """A markdown table of ``rows`` (cells formatted with ``str``) under ``columns``."""
+    lines = [columns, ["---"] * len(columns), *rows]
+    return "\n".join("| " + " | ".join(str(cell) for cell in line) + " |" for line in lines)
+
+
 def machine() -> str:
     """A short description of this CPU, for benchmark records."""
     name = platform.processor() or platform.machine()
