@@ -241,14 +241,22 @@ def evaluate_policy(
         return EvalResult.from_episodes(seeds, successes, lengths)
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
 
     chunks = [seeds[i :: config.workers] for i in range(config.workers)]
     jobs = [
         (spec, state_dict, env_kwargs, config, chunk, video_dir if i == 0 else None, onnx_path)
         for i, chunk in enumerate(chunks)
     ]
-    with ProcessPoolExecutor(config.workers, mp_context=mp.get_context("spawn")) as pool:
-        parts = list(pool.map(_worker, jobs))
+    try:
+        with ProcessPoolExecutor(config.workers, mp_context=mp.get_context("spawn")) as pool:
+            parts = list(pool.map(_worker, jobs))
+    except BrokenProcessPool as error:
+        raise RuntimeError(
+            f"an evaluation worker process died ({error}); the {config.workers} workers were "
+            f"running seeds {seeds[0]}..{seeds[-1]}; no result was written. Rerun with "
+            "eval.workers=1 to see the failing episode's error in this process"
+        ) from error
     by_seed = {}
     for chunk, (successes, lengths) in zip(chunks, parts, strict=True):
         by_seed.update({s: (ok, n) for s, ok, n in zip(chunk, successes, lengths, strict=True)})

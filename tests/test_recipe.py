@@ -184,6 +184,31 @@ def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
     assert [p.name for p in tmp_path.iterdir()] == ["c.pt"]
 
 
+def test_a_process_killed_while_writing_never_publishes_a_partial_checkpoint(tmp_path):
+    import time
+
+    path = tmp_path / "c.pt"
+    writer = (
+        "import sys, torch\n"
+        "from rcp_modules.checkpoint import save_checkpoint\n"
+        "big = torch.randn(8_000_000)\n"
+        "for i in range(10_000):\n"
+        "    save_checkpoint(sys.argv[1], {'step': i, 'weights': big})\n"
+        "    print(i, flush=True)\n"
+    )
+    process = subprocess.Popen(
+        [sys.executable, "-c", writer, str(path)], stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert process.stdout.readline().strip() == "0"  # one complete checkpoint published
+        time.sleep(0.7)  # then die somewhere in a later write
+    finally:
+        process.kill()
+        process.wait()
+    payload = load_checkpoint(path)  # complete and loadable, whatever the kill interrupted
+    assert payload["step"] >= 0 and payload["weights"].shape == (8_000_000,)
+
+
 def test_wilson_interval_hand_values():
     low, high = wilson_interval(45, 50)
     assert low == pytest.approx(0.7864, abs=1e-3) and high == pytest.approx(0.9565, abs=1e-3)
@@ -231,3 +256,89 @@ def test_metrics_log_backends_work_offline(tmp_path, monkeypatch, backend):
     again = MetricsLog(tmp_path / "resumed", "csv")
     again.load(tmp_path / "metrics.csv")
     assert again.rows[20] == {"train/loss": 0.4}
+
+
+def test_a_dying_evaluation_worker_fails_the_run_with_a_clear_message():
+    import multiprocessing as mp
+    import os
+    import signal
+    import threading
+    import time
+
+    from rcp_modules.evaluation import evaluate_policy
+
+    model = preset("small", embed_dim=32, num_heads=4, num_blocks=1, encoder_layers=1)
+    spec = PolicySpec(model=model.to_dict(), action_dim=8, state={"object-state": 10})
+    env_kwargs = {"task": "Lift", "horizon": 300}
+    outcome = {}
+
+    def evaluate():
+        try:
+            evaluate_policy(
+                spec.to_dict(),
+                spec.build().state_dict(),
+                env_kwargs,
+                EvalConfig(episodes=4, workers=2),
+                progress=False,
+            )
+        except Exception as error:  # the test inspects it below
+            outcome["error"] = error
+
+    thread = threading.Thread(target=evaluate)
+    thread.start()
+    deadline = time.monotonic() + 120
+    while len(mp.active_children()) < 2 and time.monotonic() < deadline:
+        time.sleep(0.2)
+    time.sleep(5)  # let the workers start their episodes
+    os.kill(mp.active_children()[0].pid, signal.SIGKILL)
+    thread.join(timeout=120)
+    assert not thread.is_alive(), "evaluation hung after a worker died"
+    assert isinstance(outcome.get("error"), RuntimeError), outcome
+    assert "an evaluation worker process died" in str(outcome["error"])
+    assert "eval.workers=1" in str(outcome["error"])
+
+
+def test_a_run_killed_mid_training_resumes_to_the_same_final_step(tmp_path):
+    import time
+
+    run_dir = tmp_path / "run"
+    settings = [
+        "data.n_demos=3",
+        "data.valid_fraction=0.34",
+        "train.steps=600",
+        "train.ckpt_every=20",
+        "train.val_every=1000",
+        "train.log_every=20",
+        "eval.episodes=1",
+        "eval.horizon=10",
+    ]
+    process = subprocess.Popen(
+        recipe_command(tmp_path, run_dir, *settings),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    checkpoint = run_dir / "checkpoint.pt"
+    deadline = time.monotonic() + 300
+    step = 0
+    try:
+        while step < 40 and time.monotonic() < deadline and process.poll() is None:
+            time.sleep(0.2)
+            if checkpoint.is_file():
+                step = load_checkpoint(checkpoint)["step"]  # never a partial file: atomic writes
+    finally:
+        process.kill()  # SIGKILL: no handler, no clean-up
+        process.wait()
+    assert 40 <= step < 600, f"the run was not caught mid-training (step {step})"
+    killed_at = load_checkpoint(checkpoint)["step"]
+    assert killed_at % 20 == 0 and not (run_dir / "results.json").exists()
+
+    resumed_dir = tmp_path / "resumed"
+    command = recipe_command(tmp_path, resumed_dir, *settings, f"resume={checkpoint}")
+    done = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert json.loads((resumed_dir / "results.json").read_text())["train_steps"] == 600
+    steps = [
+        int(line.split(",")[0])
+        for line in (resumed_dir / "metrics.csv").read_text().splitlines()[1:]
+    ]
+    assert steps[0] == 20 and steps[-1] == 600  # the metrics cover the whole run
