@@ -74,6 +74,20 @@ def test_success_and_truncation_flags():
     env.close()
 
 
+def test_simulation_instability_ends_the_episode_as_a_failure(caplog):
+    env = RobosuiteEnv("Lift", horizon=20, seed=0)
+    td = env.reset()
+    env.robosuite_env.sim.data.qvel[:] = 1e12  # MuJoCo flags the state and resets it
+    with caplog.at_level("WARNING", logger="rcp_modules.envs.robosuite_env"):
+        step = env.rand_step(td)["next"]
+    assert step["done"].item() and step["terminated"].item()
+    assert not step["truncated"].item() and not step["success"].item()
+    assert "became unstable at step 1" in caplog.text
+    rollout = env.rollout(5, break_when_any_done=False)  # the next episode runs normally
+    assert not rollout["next", "done"].any()
+    env.close()
+
+
 def test_parallel_env_two_workers():
     env = ParallelEnv(2, partial(RobosuiteEnv, "Lift", horizon=50))
     try:

@@ -106,3 +106,36 @@ def test_run_episodes_saves_videos_of_camera_frames(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["episode_1000000.mp4"]
     frames = imageio.mimread(tmp_path / "episode_1000000.mp4")
     assert len(frames) == 6 and frames[0].shape == (32, 32, 3)
+
+
+def test_evaluation_counts_an_unstable_episode_as_failed_and_goes_on(caplog):
+    from rcp_modules.envs import RobosuiteEnv
+    from rcp_modules.evaluation import run_episodes
+    from rcp_modules.keys import ANCHOR
+
+    envs = []
+
+    def make_env():
+        envs.append(RobosuiteEnv("Lift", horizon=10))
+        return envs[-1]
+
+    class HoldThenBreak(TensorDictModuleBase):
+        """Holds the current joints; on its third call blows up the simulation."""
+
+        def __init__(self):
+            super().__init__()
+            self.in_keys, self.out_keys, self.calls = [ANCHOR], [ACTION], 0
+
+        def forward(self, td):
+            self.calls += 1
+            if self.calls == 3:
+                envs[0].robosuite_env.sim.data.qvel[:] = 1e12
+            td[ACTION] = td[ANCHOR]
+            return td
+
+    with caplog.at_level("WARNING", logger="rcp_modules.envs.robosuite_env"):
+        successes, lengths = run_episodes(
+            make_env, HoldThenBreak, seeds=[1_000_000, 1_000_001], progress=False
+        )
+    assert successes == [False, False] and lengths == [3, 10]
+    assert "became unstable" in caplog.text

@@ -9,8 +9,10 @@ Episodes are truncated at ``horizon`` and, with ``terminate_on_success``, termin
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 
+import mujoco
 import numpy as np
 import robosuite
 import torch
@@ -20,6 +22,14 @@ from torchrl.envs import EnvBase
 
 from rcp_modules.envs.action_spaces import GRIPPER_OPEN, action_space
 from rcp_modules.keys import ACTION, ANCHOR, IMAGE_SUFFIX, OBSERVATION, SUCCESS
+
+logger = logging.getLogger(__name__)
+UNSTABLE = (
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQACC,
+)
+"""MuJoCo's warnings for NaN/Inf/huge state; it then resets the simulation state by itself."""
 
 TASK_HORIZONS = {"Lift": 300, "Stack": 400, "PickPlaceCan": 500}
 
@@ -185,6 +195,7 @@ class RobosuiteEnv(EnvBase):
         raw = self._env.reset()
         self._gripper_command = GRIPPER_OPEN
         self._steps = 0
+        self._instabilities = self._instability_count()
         out = self._observation(raw, False)
         false = torch.zeros(1, dtype=torch.bool, device=self.device)
         out.update({"done": false, "terminated": false.clone(), "truncated": false.clone()})
@@ -195,8 +206,17 @@ class RobosuiteEnv(EnvBase):
         raw, reward, _, _ = self._env.step(action)
         self._gripper_command = float(np.clip(action[-1], -1.0, 1.0))
         self._steps += 1
-        success = bool(self._env._check_success())
-        terminated = success and self.terminate_on_success
+        unstable = self._instability_count() > self._instabilities
+        self._instabilities = self._instability_count()
+        success = bool(self._env._check_success()) and not unstable
+        terminated = (success and self.terminate_on_success) or unstable
+        if unstable:
+            logger.warning(
+                "%s: the simulation became unstable at step %d (MuJoCo reset its state); "
+                "the episode ends here as a failure",
+                self.task,
+                self._steps,
+            )
         truncated = self._steps >= self.horizon
         out = self._observation(raw, success)
         out.update(
@@ -208,6 +228,10 @@ class RobosuiteEnv(EnvBase):
             }
         )
         return out
+
+    def _instability_count(self) -> int:
+        warnings = self._env.sim.data.warning
+        return sum(int(warnings[w].number) for w in UNSTABLE)
 
     def _set_seed(self, seed: int | None) -> None:
         # robosuite's placement samplers and robot-noise draws hold this Generator: reseed it in place.
