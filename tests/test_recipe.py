@@ -128,6 +128,20 @@ def tiny_trainer(tmp_path, steps, name="ckpt.pt"):
     return trainer
 
 
+def test_a_non_finite_loss_stops_training_naming_the_step(tmp_path):
+    from tensordict import TensorDict
+
+    trainer = tiny_trainer(tmp_path, steps=5, name="nan.pt")
+    loss = trainer.loss
+
+    def poisoned(td, mode=None):
+        return TensorDict({"loss_segment": loss(td)["loss_segment"] * float("nan")})
+
+    trainer.loss = poisoned
+    with pytest.raises(FloatingPointError, match="training loss is nan at step 1"):
+        trainer.fit(progress=False)
+
+
 def test_resume_restores_model_optimizer_scheduler_and_step(tmp_path):
     torch.manual_seed(0)
     straight = tiny_trainer(tmp_path, steps=10, name="straight.pt")
