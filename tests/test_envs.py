@@ -74,7 +74,8 @@ def test_success_and_truncation_flags():
     env.close()
 
 
-def test_simulation_instability_ends_the_episode_as_a_failure(caplog):
+def test_simulation_instability_ends_the_episode_as_a_failure(caplog, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo appends its warnings to ./MUJOCO_LOG.TXT
     env = RobosuiteEnv("Lift", horizon=20, seed=0)
     td = env.reset()
     env.robosuite_env.sim.data.qvel[:] = 1e12  # MuJoCo flags the state and resets it

@@ -108,7 +108,8 @@ def test_run_episodes_saves_videos_of_camera_frames(tmp_path):
     assert len(frames) == 6 and frames[0].shape == (32, 32, 3)
 
 
-def test_evaluation_counts_an_unstable_episode_as_failed_and_goes_on(caplog):
+def test_evaluation_counts_an_unstable_episode_as_failed_and_goes_on(caplog, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo appends its warnings to ./MUJOCO_LOG.TXT
     from rcp_modules.envs import RobosuiteEnv
     from rcp_modules.evaluation import run_episodes
     from rcp_modules.keys import ANCHOR
