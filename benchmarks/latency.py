@@ -30,6 +30,7 @@ from torch import nn
 from rcp_modules.benchmarking import (
     LIFT_PROPRIO,
     LIFT_STATE,
+    TIMING_PROTOCOL,
     count_flops,
     interleaved_median_ms,
     machine,
@@ -227,8 +228,7 @@ def main() -> None:
         "torch": torch.__version__,
         "threads": torch.get_num_threads(),
         "sgemm_peak_gflops": peak,
-        "protocol": "batch 1, random weights, dummy observations; median of the timed calls; "
-        "models alternate in 4 blocks, each after a 0.5 s pause and its warm-up calls",
+        "protocol": f"batch 1, random weights, dummy observations; {TIMING_PROTOCOL}",
         "rows": rows,
         "goals": [{"goal": g, "measured": m, "holds": ok} for g, m, ok in goals(rows, peak)],
     }

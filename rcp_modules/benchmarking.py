@@ -39,12 +39,20 @@ def machine() -> str:
     return f"{name}, {os.cpu_count()} logical cores, {platform.system()} {platform.machine()}"
 
 
+ROUNDS, PAUSE_S = 4, 0.5
+TIMING_PROTOCOL = (
+    f"median of the timed calls; models alternate in {ROUNDS} blocks, each after a "
+    f"{PAUSE_S} s pause and its warm-up calls"
+)
+"""How :func:`interleaved_median_ms` times (with its default rounds and pause), for records."""
+
+
 def interleaved_median_ms(
     runners: Mapping[str, Callable[[], object]],
     calls: int = 200,
     warmup: int = 20,
-    rounds: int = 4,
-    pause_s: float = 0.5,
+    rounds: int = ROUNDS,
+    pause_s: float = PAUSE_S,
 ) -> dict[str, dict[str, float]]:
     """Median milliseconds per call of each runner, timed in alternating blocks.
 

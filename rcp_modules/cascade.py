@@ -233,6 +233,11 @@ class CascadeActor(TensorDictModule):
     def policy(self) -> RecursiveCascadePolicy:
         return self.module
 
+    @property
+    def action_horizon(self) -> int:
+        """Consecutive actions per chunk (``k**L``), what the executors step through."""
+        return self.policy.tree.horizon
+
     def forward(self, tensordict: TensorDictBase, *args, **kwargs) -> TensorDictBase:
         missing = [key for key in self.in_keys if tensordict.get(key, None) is None]
         if missing:

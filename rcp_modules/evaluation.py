@@ -195,17 +195,8 @@ def _policy_episodes(
 
 
 def chunker_horizon(chunker: TensorDictModuleBase) -> int:
-    """Actions per chunk of a :class:`CascadeActor` or an :class:`OnnxPolicy` (full depth only)."""
-    policy = getattr(chunker, "policy", None)
-    if policy is not None:
-        return policy.tree.horizon
-    meta = chunker.metadata
-    if meta.get("depth") != meta.get("model_depth"):
-        raise ValueError(
-            f"{chunker.path}: exported at depth {meta.get('depth')} of {meta.get('model_depth')}; "
-            "its chunk holds coarse anchors, not consecutive actions: export the full depth to act"
-        )
-    return chunker.horizon
+    """Consecutive actions per chunk of a :class:`CascadeActor` or an :class:`OnnxPolicy`."""
+    return chunker.action_horizon
 
 
 def _worker(args) -> tuple:

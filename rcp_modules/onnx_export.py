@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from rcp_modules.benchmarking import interleaved_median_ms, machine
+from rcp_modules.benchmarking import TIMING_PROTOCOL, interleaved_median_ms, machine
 from rcp_modules.cascade import RecursiveCascadePolicy
 from rcp_modules.keys import ACTION_CHUNK, flat_name
 from rcp_modules.onnx_policy import METADATA_PREFIX
@@ -71,6 +71,18 @@ def output_timesteps(policy: RecursiveCascadePolicy, depth: int) -> list[int]:
     return policy.tree.output_indices(depth - 1).flatten().tolist()
 
 
+def graph_metadata(policy: RecursiveCascadePolicy, depth: int) -> dict[str, Any]:
+    """The facts a depth-``depth`` graph carries (``metadata_props``) and its record repeats."""
+    return {
+        "k": policy.config.k,
+        "depth": depth,
+        "model_depth": policy.config.depth,
+        "horizon": policy.tree.horizon,
+        "action_dim": policy.action_dim,
+        "output_timesteps": output_timesteps(policy, depth),
+    }
+
+
 def export_onnx(policy: RecursiveCascadePolicy, path: str | os.PathLike, depth: int) -> Path:
     """Write the depth-``depth`` cascade of ``policy`` (put in eval mode) to ``path``; checked."""
     import onnx
@@ -101,15 +113,7 @@ def export_onnx(policy: RecursiveCascadePolicy, path: str | os.PathLike, depth: 
             verbose=False,
         )
     model = program.model_proto
-    metadata = {
-        "k": policy.config.k,
-        "depth": depth,
-        "model_depth": policy.config.depth,
-        "horizon": policy.tree.horizon,
-        "action_dim": policy.action_dim,
-        "output_timesteps": output_timesteps(policy, depth),
-    }
-    for key, value in metadata.items():
+    for key, value in graph_metadata(policy, depth).items():
         entry = model.metadata_props.add()
         entry.key, entry.value = METADATA_PREFIX + key, json.dumps(value)
     onnx.checker.check_model(model, full_check=True)
@@ -174,11 +178,7 @@ def export_record(
 
     return {
         "model": path.name,
-        "depth": depth,
-        "model_depth": policy.config.depth,
-        "k": policy.config.k,
-        "horizon": policy.tree.horizon,
-        "output_timesteps": output_timesteps(policy, depth),
+        **graph_metadata(policy, depth),
         "inputs": session_inputs,
         "output": {
             "name": flat_name(ACTION_CHUNK),
@@ -230,9 +230,8 @@ def export_and_check(
             "speedup": timing["torch_eager_ms"] / timing["onnxruntime_ms"],
             "torch_threads": torch.get_num_threads(),
             "onnxruntime_intra_op_threads": runtime.threads,
-            "method": "median over the timed calls; torch eager under inference_mode, "
-            "onnxruntime CPUExecutionProvider with every graph optimisation; the two alternate "
-            "in 4 blocks, each after a 0.5 s pause and its warm-up calls",
+            "method": f"{TIMING_PROTOCOL}; torch eager under inference_mode, onnxruntime "
+            "CPUExecutionProvider with every graph optimisation",
             "machine": machine(),
         }
     record = export_record(policy, path, depth, runtime.input_descriptions(), **extra)

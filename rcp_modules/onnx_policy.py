@@ -82,6 +82,17 @@ class OnnxPolicy(TensorDictModuleBase):
         """Rows of the output chunk (``k**depth``)."""
         return self.session.get_outputs()[0].shape[1]
 
+    @property
+    def action_horizon(self) -> int:
+        """Consecutive actions per chunk; refused below the model's depth (coarse anchors)."""
+        depth, model_depth = self.metadata.get("depth"), self.metadata.get("model_depth")
+        if depth != model_depth:
+            raise ValueError(
+                f"{self.path}: exported at depth {depth} of {model_depth}; its chunk holds "
+                "coarse anchors, not consecutive actions: export the full depth to act"
+            )
+        return self.horizon
+
     def input_descriptions(self) -> list[dict[str, Any]]:
         return [
             {

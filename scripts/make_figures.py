@@ -26,14 +26,12 @@ ROOT = Path(__file__).resolve().parents[1]
 DIMENSIONS = {1: "joint 2", 3: "joint 4", 5: "joint 6", 7: "gripper"}
 
 
-def cascade_levels(run: Path, data: Path, step: int, path: Path) -> None:
+def cascade_levels(policy, cfg, data: Path, step: int, path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    policy, payload = load_policy(run / "checkpoint.pt")
-    cfg = OmegaConf.create(payload["config"])
     state, cameras = observation_names(cfg)
     split = "valid" if demo_names(data, "valid") else None
     windows = load_windows(data, policy.tree.horizon, split, [*state, *cameras, ANCHOR_NAME])
@@ -68,11 +66,10 @@ def main() -> None:
     parser.add_argument("--step", type=int, default=20)
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "figures")
     args = parser.parse_args()
-    data = args.data
-    if data is None:
-        config = load_policy(args.run / "checkpoint.pt")[1]["config"]
-        data = demo_file(OmegaConf.create(config))
-    cascade_levels(args.run, data, args.step, args.out / "cascade_levels.png")
+    policy, payload = load_policy(args.run / "checkpoint.pt")
+    cfg = OmegaConf.create(payload["config"])
+    data = args.data or demo_file(cfg)
+    cascade_levels(policy, cfg, data, args.step, args.out / "cascade_levels.png")
     save_training_curve(read_metrics(args.run / "metrics.csv"), args.out / "training_curves.png")
     print(f"wrote {args.out / 'cascade_levels.png'} and {args.out / 'training_curves.png'}")
 

@@ -206,8 +206,8 @@ class RobosuiteEnv(EnvBase):
         raw, reward, _, _ = self._env.step(action)
         self._gripper_command = float(np.clip(action[-1], -1.0, 1.0))
         self._steps += 1
-        unstable = self._instability_count() > self._instabilities
-        self._instabilities = self._instability_count()
+        count = self._instability_count()
+        unstable, self._instabilities = count > self._instabilities, count
         success = bool(self._env._check_success()) and not unstable
         terminated = (success and self.terminate_on_success) or unstable
         if unstable:
