@@ -109,6 +109,10 @@ class RecursiveCascadePolicy(nn.Module):
         """Load training-split statistics for ``"action"`` and every low-dimensional input."""
         set_stats(self.normalizers, stats)
 
+    def backbone_parameters(self) -> list[nn.Parameter]:
+        """The camera backbones' parameters (trained at ``train.backbone_lr``)."""
+        return [p for cam in self.observation_encoder.cameras for p in cam.backbone.parameters()]
+
     def encode(self, *observations: Tensor) -> Tensor:
         """``M = E_phi(o)``: observation tokens ``[B, T, D]`` for inputs ordered as the encoder's keys."""
         return self.observation_encoder(*observations)

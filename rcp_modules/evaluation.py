@@ -173,12 +173,11 @@ def _policy_episodes(
 
             chunker = OnnxPolicy(onnx_path, threads)
         else:
-            from rcp_modules.cascade import CascadeActor
-            from rcp_modules.training import PolicySpec
+            from rcp_modules.training import PolicySpec, make_actor
 
             policy = PolicySpec(**spec).build()
             policy.load_state_dict(state_dict)
-            chunker = CascadeActor(policy.eval())
+            chunker = make_actor(policy.eval())
         return executor(
             chunker, config.execution, chunker_horizon(chunker), config.decay, config.replan_every
         )
@@ -195,7 +194,7 @@ def _policy_episodes(
 
 
 def chunker_horizon(chunker: TensorDictModuleBase) -> int:
-    """Consecutive actions per chunk of a :class:`CascadeActor` or an :class:`OnnxPolicy`."""
+    """Consecutive actions per chunk of a :class:`CascadeActor`, ``ACTActor`` or ``OnnxPolicy``."""
     return chunker.action_horizon
 
 

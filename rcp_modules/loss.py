@@ -140,6 +140,11 @@ class RCPLoss(LossModule):
             return TensorDict({"loss_segment": self._segment_loss(memory, anchor, actions, valid)})
         return self._cascade_loss(memory, anchor, actions, valid)
 
+    @torch.no_grad()
+    def validate(self, tensordict: TensorDictBase) -> dict[str, Tensor]:
+        """The inference path's error: cascade-mode L1 (level-weighted, z-scored, padding left out)."""
+        return {"l1_cascade": self(tensordict, mode=CASCADE)["loss_cascade"]}
+
     def _segment_loss(
         self, memory: Tensor, anchor: Tensor, actions: Tensor, valid: Tensor
     ) -> Tensor:

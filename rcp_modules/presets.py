@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields, replace
-from typing import Any
+from typing import Any, ClassVar
 
 
 @dataclass(frozen=True)
 class RCPConfig:
     """Architecture of a Recursive Cascade Policy; the observation and action shapes come separately."""
+
+    policy: ClassVar[str] = "rcp"
 
     k: int = 4
     depth: int = 2

@@ -14,14 +14,15 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from rcp_modules.act import ACTConfig, act_preset
 from rcp_modules.data.buffer import load_windows, make_replay_buffer
 from rcp_modules.data.collect import CollectConfig, collect
 from rcp_modules.data.robomimic import demo_names
 from rcp_modules.evaluation import EvalConfig, evaluate_policy
 from rcp_modules.keys import ANCHOR_NAME, camera_name
 from rcp_modules.onnx_export import export_and_check, random_observations
-from rcp_modules.presets import preset
-from rcp_modules.training import PolicySpec, TrainConfig, Trainer, fit_normalization
+from rcp_modules.presets import RCPConfig, preset
+from rcp_modules.training import POLICIES, PolicySpec, TrainConfig, Trainer, fit_normalization
 
 TRAIN_KEYS = {f for f in TrainConfig.__dataclass_fields__}
 EVAL_KEYS = {f for f in EvalConfig.__dataclass_fields__}
@@ -114,7 +115,13 @@ def ensure_demos(cfg: DictConfig, progress: bool) -> Path:
 
 
 def observation_names(cfg: DictConfig) -> tuple[list[str], list[str]]:
+    """The run's low-dimensional and camera observation names.
+
+    RCP reads the anchor on its own (it starts the cascade); ACT gets it as one more state entry.
+    """
     state = list(cfg.env.proprio_keys) + (list(cfg.env.object_keys) if cfg.obs.object_state else [])
+    if cfg.model.get("policy", "rcp") == "act":
+        state.append(ANCHOR_NAME)
     return state, [camera_name(camera) for camera in cfg.obs.cameras]
 
 
@@ -133,8 +140,15 @@ def env_kwargs(cfg: DictConfig, evaluation: bool = False) -> dict[str, Any]:
     }
 
 
-def model_config(cfg: DictConfig):
-    return preset(cfg.model.preset, **OmegaConf.to_container(cfg.model.overrides))
+def model_config(cfg: DictConfig) -> RCPConfig | ACTConfig:
+    """The run's architecture: ``model.policy`` (``rcp``, the default, or ``act``) at ``model.preset``."""
+    overrides = OmegaConf.to_container(cfg.model.overrides)
+    kind = cfg.model.get("policy", "rcp")
+    if kind == "act":
+        return act_preset(cfg.model.preset, **overrides)
+    if kind != "rcp":
+        raise ValueError(f"model.policy must be one of {POLICIES}, got {kind!r}")
+    return preset(cfg.model.preset, **overrides)
 
 
 def untrained_spec(cfg: DictConfig) -> PolicySpec:
@@ -157,7 +171,9 @@ def save_training_curve(rows: dict[int, dict[str, float]], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 4))
-    for name in ("train/loss_segment", "train/loss_cascade", "valid/l1_cascade"):
+    names = ("train/loss_segment", "train/loss_cascade", "train/l1_reconstruction")
+    names += tuple(sorted({n for row in rows.values() for n in row if n.startswith("valid/")}))
+    for name in names:
         points = [(s, r[name]) for s, r in sorted(rows.items()) if name in r]
         if points:
             ax.plot(
@@ -186,13 +202,15 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
     eval_options = OmegaConf.to_container(cfg.eval).items()
     eval_cfg = EvalConfig(**{k: v for k, v in eval_options if k in EVAL_KEYS and v is not None})
     model_cfg = model_config(cfg)
+    if eval_cfg.backend == "onnx" and model_cfg.policy != "rcp":
+        raise ValueError(f"eval.backend='onnx' exports RCP policies only, not {model_cfg.policy!r}")
     random.seed(cfg.seed)
     np.random.seed(cfg.seed)
     torch.manual_seed(cfg.seed)
 
     path = ensure_demos(cfg, progress)
     state, cameras = observation_names(cfg)
-    keys = [*state, *cameras, ANCHOR_NAME]
+    keys = list(dict.fromkeys([*state, *cameras, ANCHOR_NAME]))
     windows = lambda split: load_windows(path, model_cfg.horizon, split, keys, cfg.env.action_space)  # noqa: E731
     train = windows("train")
     valid = windows("valid") if demo_names(path, "valid") else None
@@ -250,6 +268,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
         "eval_wall_s": round(time.perf_counter() - start, 1),
         "env": cfg.env.name,
         "obs": cfg.obs.name,
+        "policy": spec.policy,
         "model": cfg.model.preset,
         "execution": eval_cfg.execution,
         "backend": eval_cfg.backend,
@@ -269,10 +288,22 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
 
 def summary(results: dict[str, Any]) -> str:
     return (
-        f"{results['env']} obs={results['obs']} model={results['model']} "
+        f"{results['env']} obs={results['obs']} policy={results.get('policy', 'rcp')} "
+        f"model={results['model']} "
         f"backend={results.get('backend', 'torch')}: success "
         f"{results['success_rate']:.0%} ({sum(results['episodes']['success'])}/{results['n_episodes']}, "
         f"95% CI [{results['ci95_low']:.2f}, {results['ci95_high']:.2f}]), mean episode length "
         f"{results['mean_episode_length']:.1f}; {results['train_steps']} steps in {results['train_wall_s']:.0f} s, "
         f"evaluation {results['eval_wall_s']:.0f} s"
     )
+
+
+def hydra_main(cfg: DictConfig) -> dict[str, Any]:
+    """The body of the hydra recipes: run in hydra's output directory and print the summary."""
+    from hydra.core.hydra_config import HydraConfig
+
+    out_dir = Path(HydraConfig.get().runtime.output_dir)
+    results = run(cfg, out_dir)
+    print(summary(results))
+    print(f"outputs: {out_dir}")
+    return results

@@ -1,14 +1,16 @@
-"""Behaviour-cloning training of RCP from a replay buffer of demo windows (paper 3.5, A.1).
+"""Behaviour-cloning training from a replay buffer of demo windows (paper 3.5, A.1).
 
 AdamW (separate learning rate for camera backbones), cosine decay with linear warm-up,
-grad-norm clipping, ``RCPLoss`` drawing segment or cascade mode per step, validation on the
-held-out split, atomic checkpoints that a stopped run resumes from.
+grad-norm clipping, validation on the held-out split, atomic checkpoints that a stopped run
+resumes from. The loss is ``RCPLoss`` (segment or cascade mode per step) for RCP and TorchRL's
+``ACTLoss`` for the ACT baseline, both behind :func:`make_loss`.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections import defaultdict
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,7 +21,8 @@ from tensordict import TensorDict
 from torchrl.data import TensorDictReplayBuffer
 from tqdm import tqdm
 
-from rcp_modules.cascade import RecursiveCascadePolicy
+from rcp_modules.act import ACTActor, ACTConfig, ACTPolicy, ACTTrainingLoss
+from rcp_modules.cascade import CascadeActor, RecursiveCascadePolicy
 from rcp_modules.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from rcp_modules.keys import ACTION, OBSERVATION, observation_key
 from rcp_modules.loss import RCPLoss
@@ -61,15 +64,31 @@ class TrainConfig:
 
 @dataclass
 class PolicySpec:
-    """What it takes to rebuild a policy: architecture, observation names and shapes, action size."""
+    """What it takes to rebuild a policy: its kind, architecture, observation shapes, action size.
+
+    ``policy`` is ``"rcp"`` (:class:`RecursiveCascadePolicy`, ``model`` an :class:`RCPConfig`)
+    or ``"act"`` (the TorchRL ACT baseline, ``model`` an :class:`~rcp_modules.act.ACTConfig`).
+    """
 
     model: dict[str, Any]
     action_dim: int
     state: dict[str, int] = field(default_factory=dict)  # observation name -> size
     cameras: dict[str, list[int]] = field(default_factory=dict)  # observation name -> [H, W]
+    policy: str = "rcp"
+
+    def __post_init__(self) -> None:
+        if self.policy not in POLICIES:
+            raise ValueError(f"unknown policy {self.policy!r}; expected one of {POLICIES}")
+        if self.policy == "act" and self.cameras:
+            raise ValueError(
+                f"the ACT baseline takes low-dimensional observations only (TorchRL's ACTModel "
+                f"reads one flat vector); got cameras {sorted(self.cameras)}"
+            )
 
     @classmethod
-    def from_data(cls, model: RCPConfig, data: TensorDict, state_names, camera_names) -> PolicySpec:
+    def from_data(
+        cls, model: RCPConfig | ACTConfig, data: TensorDict, state_names, camera_names
+    ) -> PolicySpec:
         obs = data[OBSERVATION]
         missing = [n for n in [*state_names, *camera_names] if n not in obs.keys()]
         if missing:
@@ -81,13 +100,17 @@ class PolicySpec:
             action_dim=int(data[ACTION].shape[-1]),
             state={n: int(obs[n].shape[-1]) for n in state_names},
             cameras={n: [int(s) for s in obs[n].shape[-2:]] for n in camera_names},
+            policy=model.policy,
         )
 
-    def build(self) -> RecursiveCascadePolicy:
+    def build(self) -> RecursiveCascadePolicy | ACTPolicy:
+        state = {observation_key(n): d for n, d in self.state.items()}
+        if self.policy == "act":
+            return ACTPolicy(ACTConfig(**self.model), self.action_dim, state)
         return RecursiveCascadePolicy(
             RCPConfig(**self.model),
             self.action_dim,
-            {observation_key(n): d for n, d in self.state.items()},
+            state,
             {observation_key(n): tuple(hw) for n, hw in self.cameras.items()},
         )
 
@@ -97,7 +120,31 @@ class PolicySpec:
             "action_dim": self.action_dim,
             "state": self.state,
             "cameras": self.cameras,
+            "policy": self.policy,
         }
+
+
+POLICIES = ("rcp", "act")
+
+
+def make_actor(policy: RecursiveCascadePolicy | ACTPolicy) -> CascadeActor | ACTActor:
+    """The TorchRL actor writing ``"action_chunk"`` for a built policy."""
+    return ACTActor(policy) if isinstance(policy, ACTPolicy) else CascadeActor(policy)
+
+
+def make_loss(
+    policy: RecursiveCascadePolicy | ACTPolicy, config: TrainConfig
+) -> RCPLoss | ACTTrainingLoss:
+    """The behaviour-cloning loss of a policy: ``loss(batch)`` and ``loss.validate(batch)``."""
+    if isinstance(policy, ACTPolicy):
+        return ACTTrainingLoss(policy)
+    return RCPLoss(
+        policy,
+        segment_ratio=config.segment_ratio,
+        open_end_prob=config.open_end_prob,
+        level_weights=config.level_weights,
+        segments_per_sample=config.segments_per_sample,
+    )
 
 
 def load_policy(path: str | Path) -> tuple[RecursiveCascadePolicy, dict[str, Any]]:
@@ -110,15 +157,17 @@ def load_policy(path: str | Path) -> tuple[RecursiveCascadePolicy, dict[str, Any
     return policy.eval(), payload
 
 
-def fit_normalization(policy: RecursiveCascadePolicy, train: TensorDict) -> None:
+def fit_normalization(policy: RecursiveCascadePolicy | ACTPolicy, train: TensorDict) -> None:
     """Z-score statistics of the training split: per-step actions and each low-dimensional input."""
     stats = compute_stats(train, [k for k in policy.normalizers if k != ACTION])
     stats[ACTION] = compute_stats(train, [ACTION])[ACTION]
     policy.set_stats(stats)
 
 
-def make_optimizer(policy: RecursiveCascadePolicy, config: TrainConfig) -> torch.optim.AdamW:
-    backbone = [p for cam in policy.observation_encoder.cameras for p in cam.backbone.parameters()]
+def make_optimizer(
+    policy: RecursiveCascadePolicy | ACTPolicy, config: TrainConfig
+) -> torch.optim.AdamW:
+    backbone = policy.backbone_parameters()
     ids = {id(p) for p in backbone}
     rest = [p for p in policy.parameters() if id(p) not in ids]
     groups = [{"params": rest, "lr": config.lr}]
@@ -161,13 +210,7 @@ class Trainer:
     ) -> None:
         self.spec, self.config = spec, config
         self.policy = spec.build()
-        self.loss = RCPLoss(
-            self.policy,
-            segment_ratio=config.segment_ratio,
-            open_end_prob=config.open_end_prob,
-            level_weights=config.level_weights,
-            segments_per_sample=config.segments_per_sample,
-        )
+        self.loss = make_loss(self.policy, config)
         self.optimizer = make_optimizer(self.policy, config)
         self.scheduler = cosine_with_warmup(self.optimizer, config.warmup_steps, config.steps)
         self.train_buffer, self.valid_buffer = train_buffer, valid_buffer
@@ -196,7 +239,8 @@ class Trainer:
     def restore(self, path: str | Path) -> None:
         """Continue a stopped run: model, optimiser, schedule, step and RNG state."""
         payload = load_checkpoint(path)
-        if payload.get("spec") != self.spec.to_dict():
+        saved = payload.get("spec")
+        if not isinstance(saved, dict) or PolicySpec(**saved).to_dict() != self.spec.to_dict():
             raise ValueError(
                 f"{path}: checkpoint was trained with {payload.get('spec')}, this run is {self.spec.to_dict()}"
             )
@@ -208,17 +252,17 @@ class Trainer:
         torch.set_rng_state(payload["torch_rng"])
 
     @torch.no_grad()
-    def validate(self) -> float:
-        """Mean cascade-mode L1 (the inference path) on held-out windows."""
+    def validate(self) -> dict[str, float]:
+        """The loss's inference-path metrics (e.g. ``l1_cascade``), averaged over held-out batches."""
         if self.valid_buffer is None:
-            return float("nan")
+            return {}
         self.policy.eval()
-        values = [
-            self.loss(self.valid_buffer.sample(), mode="cascade")["loss_cascade"].item()
-            for _ in range(self.config.val_batches)
-        ]
+        totals: dict[str, float] = defaultdict(float)
+        for _ in range(self.config.val_batches):
+            for name, value in self.loss.validate(self.valid_buffer.sample()).items():
+                totals[name] += value.item() / self.config.val_batches
         self.policy.train()
-        return sum(values) / len(values)
+        return dict(totals)
 
     def train_step(self) -> tuple[TensorDict, torch.Tensor, torch.Tensor]:
         """One optimiser step on a sampled batch: the losses, their total and the gradient norm."""
@@ -253,7 +297,8 @@ class Trainer:
                     loss=f"{loss.item():.4f}", steps_s=f"{(self.step - start_step) / elapsed:.1f}"
                 )
             if self.step % cfg.val_every == 0 or self.step == cfg.steps:
-                self.log("valid/l1_cascade", self.validate(), self.step)
+                for name, value in self.validate().items():
+                    self.log(f"valid/{name}", value, self.step)
             if self.step % cfg.ckpt_every == 0 or self.step == cfg.steps:
                 self.wall_s += time.perf_counter() - start
                 start, start_step = time.perf_counter(), self.step

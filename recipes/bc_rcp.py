@@ -7,21 +7,15 @@
 Outputs land in hydra's run directory: checkpoint.pt, metrics.csv, training_curve.png, results.json.
 """
 
-from pathlib import Path
-
 import hydra
-from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
 
 @hydra.main(config_path="config", config_name="bc_rcp", version_base=None)
 def main(cfg: DictConfig) -> None:
-    from rcp_modules.recipe import run, summary
+    from rcp_modules.recipe import hydra_main
 
-    out_dir = Path(HydraConfig.get().runtime.output_dir)
-    results = run(cfg, out_dir)
-    print(summary(results))
-    print(f"outputs: {out_dir}")
+    hydra_main(cfg)
 
 
 if __name__ == "__main__":

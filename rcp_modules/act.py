@@ -1,0 +1,249 @@
+"""The ACT baseline: TorchRL's ``ACTModel`` and ``ACTLoss`` behind the same keys as RCP.
+
+``ACTModel`` reads one flat observation vector, so :class:`ACTPolicy` z-scores every
+low-dimensional observation (the anchor included) and concatenates them in ``in_keys`` order;
+actions are z-scored with the training split's statistics, as for RCP. At inference the CVAE
+latent is the prior mean (``z = 0``). Camera observations are not supported here: the recipe's
+comparison is on state observations.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any, ClassVar
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule
+from tensordict.utils import NestedKey
+from torch import Tensor, nn
+from torchrl.modules.models import ACTModel
+from torchrl.objectives import ACTLoss
+
+from rcp_modules.keys import ACTION, ACTION_CHUNK, ACTION_IS_PAD
+from rcp_modules.loss import masked_l1
+from rcp_modules.normalize import Stats, ZScore, set_stats
+from rcp_modules.validation import check_batch, check_input, missing_keys_error
+
+FLAT_OBSERVATION = ("act", "observation")
+NORMALIZED_CHUNK = ("act", "action_chunk")
+
+
+@dataclass(frozen=True)
+class ACTConfig:
+    """Architecture and KL weight of the ACT baseline (Zhao et al. 2023)."""
+
+    policy: ClassVar[str] = "act"
+
+    chunk_size: int = 16
+    hidden_dim: int = 128
+    num_heads: int = 4
+    encoder_layers: int = 4
+    decoder_layers: int = 7
+    ffn_dim: int = 512
+    latent_dim: int = 32
+    dropout: float = 0.1
+    kl_weight: float = 10.0
+
+    def __post_init__(self) -> None:
+        expected = {
+            "chunk_size": (self.chunk_size >= 1, ">= 1"),
+            "hidden_dim": (
+                self.hidden_dim >= 2 and self.hidden_dim % 2 == 0,
+                "a positive even number",
+            ),
+            "num_heads": (
+                self.num_heads >= 1 and self.hidden_dim % self.num_heads == 0,
+                "a divisor of hidden_dim",
+            ),
+            "encoder_layers": (self.encoder_layers >= 1, ">= 1"),
+            "decoder_layers": (self.decoder_layers >= 1, ">= 1"),
+            "ffn_dim": (self.ffn_dim >= 1, ">= 1"),
+            "latent_dim": (self.latent_dim >= 1, ">= 1"),
+            "dropout": (0.0 <= self.dropout < 1.0, "in [0, 1)"),
+            "kl_weight": (self.kl_weight >= 0, ">= 0"),
+        }
+        for name, (ok, what) in expected.items():
+            if not ok:
+                raise ValueError(f"ACTConfig.{name} must be {what}, got {getattr(self, name)!r}")
+
+    @property
+    def horizon(self) -> int:
+        return self.chunk_size
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+ACT_PRESETS: dict[str, dict[str, Any]] = {
+    "small": {},  # RCP small's width and heads (128, 4); ACT's 4 encoder / 7 decoder layers
+    "paper": {"hidden_dim": 512, "num_heads": 8, "ffn_dim": 3200},  # ACT paper, 55 M parameters
+}
+
+
+def act_preset(name: str, **overrides: Any) -> ACTConfig:
+    """The named ACT preset with any field overridden, e.g. ``act_preset("small", chunk_size=64)``."""
+    if name not in ACT_PRESETS:
+        raise ValueError(f"unknown ACT preset {name!r}; expected one of {sorted(ACT_PRESETS)}")
+    valid = {f.name for f in fields(ACTConfig)}
+    unknown = sorted(set(overrides) - valid)
+    if unknown:
+        raise ValueError(f"unknown ACTConfig fields {unknown}; valid fields are {sorted(valid)}")
+    return replace(ACTConfig(**ACT_PRESETS[name]), **overrides)
+
+
+class ACTPolicy(nn.Module):
+    """Raw low-dimensional observations in, raw ``action_chunk`` ``[..., chunk_size, A]`` out."""
+
+    def __init__(
+        self, config: ACTConfig, action_dim: int, state_shapes: Mapping[NestedKey, int]
+    ) -> None:
+        super().__init__()
+        if not state_shapes:
+            raise ValueError("ACTPolicy needs at least one low-dimensional observation")
+        self.config = config
+        self.action_dim = action_dim
+        self.state_shapes = dict(state_shapes)
+        self.state_normalizers = nn.ModuleList(ZScore(d) for d in self.state_shapes.values())
+        self.action_normalizer = ZScore(action_dim)
+        self.model = ACTModel(
+            obs_dim=sum(self.state_shapes.values()),
+            action_dim=action_dim,
+            chunk_size=config.chunk_size,
+            hidden_dim=config.hidden_dim,
+            nheads=config.num_heads,
+            num_encoder_layers=config.encoder_layers,
+            num_decoder_layers=config.decoder_layers,
+            latent_dim=config.latent_dim,
+            dropout=config.dropout,
+            dim_feedforward=config.ffn_dim,
+        )
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        return list(self.state_shapes)
+
+    @property
+    def horizon(self) -> int:
+        return self.config.chunk_size
+
+    def input_shapes(self) -> dict[NestedKey, tuple[tuple[int, ...], torch.dtype]]:
+        return {key: ((dim,), torch.float32) for key, dim in self.state_shapes.items()}
+
+    @property
+    def normalizers(self) -> dict[NestedKey, ZScore]:
+        """Every z-score module, by the key whose statistics it needs (``"action"`` for actions)."""
+        return {
+            ACTION: self.action_normalizer,
+            **dict(zip(self.state_shapes, self.state_normalizers, strict=True)),
+        }
+
+    def set_stats(self, stats: Mapping[NestedKey, Stats]) -> None:
+        set_stats(self.normalizers, stats)
+
+    def backbone_parameters(self) -> list[nn.Parameter]:
+        """Parameters trained at the backbone learning rate: none (no camera encoder)."""
+        return []
+
+    def flat_observation(self, *inputs: Tensor) -> tuple[Tensor, torch.Size]:
+        """Check raw inputs (ordered as ``in_keys``); z-scored and concatenated ``[B, obs_dim]``,
+        and the leading batch shape (flattened into ``B``)."""
+        if len(inputs) != len(self.in_keys):
+            raise ValueError(
+                f"expected {len(self.in_keys)} inputs {self.in_keys}, got {len(inputs)}"
+            )
+        for key, x in zip(self.in_keys, inputs, strict=True):
+            check_input(key, x, [self.state_shapes[key]])
+        check_batch(self.in_keys, [x.shape[:-1] for x in inputs])
+        batch = inputs[0].shape[:-1]
+        parts = [
+            norm(x.reshape(-1, x.shape[-1]))
+            for norm, x in zip(self.state_normalizers, inputs, strict=True)
+        ]
+        return torch.cat(parts, dim=-1), batch  # [B, obs_dim]
+
+    def forward(self, *inputs: Tensor) -> Tensor:
+        """Raw action chunk ``[..., chunk_size, A]`` with the latent at the prior mean."""
+        observation, batch = self.flat_observation(*inputs)
+        chunk, _, _ = self.model(observation)  # [B, H, A] z-scored
+        chunk = self.action_normalizer.inverse(chunk)
+        return chunk.reshape(*batch, *chunk.shape[1:])
+
+
+class ACTActor(TensorDictModule):
+    """TorchRL actor around :class:`ACTPolicy`: observation keys in, ``"action_chunk"`` out."""
+
+    def __init__(self, policy: ACTPolicy, out_key: NestedKey = ACTION_CHUNK) -> None:
+        super().__init__(policy, in_keys=policy.in_keys, out_keys=[out_key])
+
+    @property
+    def policy(self) -> ACTPolicy:
+        return self.module
+
+    @property
+    def action_horizon(self) -> int:
+        return self.policy.horizon
+
+    def forward(self, tensordict: TensorDictBase, *args, **kwargs) -> TensorDictBase:
+        missing = [key for key in self.in_keys if tensordict.get(key, None) is None]
+        if missing:
+            raise missing_keys_error(missing, self.policy.input_shapes(), tensordict)
+        return super().forward(tensordict, *args, **kwargs)
+
+
+class ACTTrainingLoss(nn.Module):
+    """TorchRL's :class:`~torchrl.objectives.ACTLoss` on z-scored data.
+
+    Reads the policy's observation keys and ``"action_chunk"`` (env units) from a replay-buffer
+    batch, writes the flat z-scored observation and chunk under ``("act", ...)`` and runs
+    ``ACTLoss`` (L1 reconstruction + ``kl_weight`` x KL). Returns ``"loss_act"`` (the objective)
+    and the detached ``"l1_reconstruction"`` and ``"kl"``, following RCPLoss's naming: ``loss_*``
+    entries are summed into the training objective.
+    """
+
+    def __init__(self, policy: ACTPolicy) -> None:
+        super().__init__()
+        self.policy = policy
+        network = TensorDictModule(
+            policy.model,
+            in_keys=["observation", "action_chunk"],
+            out_keys=["action_pred", "mu", "log_var"],
+        )
+        self.act_loss = ACTLoss(network, kl_weight=policy.config.kl_weight)
+        self.act_loss.set_keys(observation=FLAT_OBSERVATION, action_chunk=NORMALIZED_CHUNK)
+
+    def _normalized(self, tensordict: TensorDictBase) -> tuple[Tensor, Tensor, Tensor]:
+        td = tensordict.reshape(-1) if tensordict.batch_dims != 1 else tensordict
+        policy = self.policy
+        chunk = td.get(ACTION_CHUNK)
+        if chunk.shape[1:] != (policy.horizon, policy.action_dim):
+            raise ValueError(
+                f"{ACTION_CHUNK!r}: expected shape [B, {policy.horizon}, {policy.action_dim}] "
+                f"(chunk_size {policy.horizon}), got {list(chunk.shape)}"
+            )
+        pad = td.get(ACTION_IS_PAD, None)
+        valid = torch.ones(chunk.shape[:2], dtype=torch.bool) if pad is None else ~pad
+        observation, _ = policy.flat_observation(*(td.get(key) for key in policy.in_keys))
+        return observation, policy.action_normalizer(chunk), valid  # [B, O], [B, H, A], [B, H]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        observation, chunk, _ = self._normalized(tensordict)
+        td = TensorDict(
+            {FLAT_OBSERVATION: observation, NORMALIZED_CHUNK: chunk}, batch_size=chunk.shape[:1]
+        )
+        out = self.act_loss(td)
+        return TensorDict(
+            {
+                "loss_act": out["loss_act"],
+                "l1_reconstruction": out["loss_reconstruction"],
+                "kl": out["loss_kl"],
+            }
+        )
+
+    @torch.no_grad()
+    def validate(self, tensordict: TensorDictBase) -> dict[str, Tensor]:
+        """L1 of the inference chunk (``z = 0``) against the expert's, z-scored, padding left out."""
+        observation, chunk, valid = self._normalized(tensordict)
+        predicted, _, _ = self.policy.model(observation)
+        return {"l1_chunk": masked_l1(predicted, chunk, valid)}
