@@ -223,7 +223,11 @@ class ACTTrainingLoss(nn.Module):
                 f"(chunk_size {policy.horizon}), got {list(chunk.shape)}"
             )
         pad = td.get(ACTION_IS_PAD, None)
-        valid = torch.ones(chunk.shape[:2], dtype=torch.bool) if pad is None else ~pad
+        valid = (
+            torch.ones(chunk.shape[:2], dtype=torch.bool, device=chunk.device)
+            if pad is None
+            else ~pad
+        )
         observation, _ = policy.flat_observation(*(td.get(key) for key in policy.in_keys))
         return observation, policy.action_normalizer(chunk), valid  # [B, O], [B, H, A], [B, H]
 

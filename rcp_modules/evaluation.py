@@ -214,8 +214,10 @@ def evaluate_policy(
     progress: bool = True,
     video_dir: Path | None = None,
     onnx_path: Path | None = None,
+    seeds: Sequence[int] | None = None,
 ) -> EvalResult:
-    """Evaluate a trained policy on ``config.seeds``, in ``config.workers`` processes.
+    """Evaluate a trained policy on ``seeds`` (default ``config.seeds``), in ``config.workers``
+    processes (fewer when there are fewer seeds).
 
     With ``config.backend == "onnx"`` the actor runs ``onnx_path`` (an export of the same
     policy) on onnxruntime instead of PyTorch. Worker ``i`` runs seeds ``i, i + workers, ...``;
@@ -223,8 +225,12 @@ def evaluate_policy(
     """
     if config.backend == "onnx" and onnx_path is None:
         raise ValueError("eval.backend='onnx' needs the exported model (onnx_path)")
-    seeds = config.seeds
-    if config.workers == 1:
+    seeds = list(config.seeds if seeds is None else seeds)
+    if not seeds:
+        raise ValueError("no evaluation seeds")
+    state_dict = {name: value.cpu() for name, value in state_dict.items()}
+    workers = min(config.workers, len(seeds))
+    if workers == 1:
         successes, lengths = _policy_episodes(
             spec, state_dict, env_kwargs, config, seeds, progress, video_dir, onnx_path
         )
@@ -233,23 +239,34 @@ def evaluate_policy(
     from concurrent.futures import ProcessPoolExecutor
     from concurrent.futures.process import BrokenProcessPool
 
-    chunks = [seeds[i :: config.workers] for i in range(config.workers)]
+    chunks = [seeds[i::workers] for i in range(workers)]
     jobs = [
         (spec, state_dict, env_kwargs, config, chunk, video_dir if i == 0 else None, onnx_path)
         for i, chunk in enumerate(chunks)
     ]
     try:
-        with ProcessPoolExecutor(config.workers, mp_context=mp.get_context("spawn")) as pool:
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
             parts = list(pool.map(_worker, jobs))
     except BrokenProcessPool as error:
         raise RuntimeError(
-            f"an evaluation worker process died ({error}); the {config.workers} workers were "
+            f"an evaluation worker process died ({error}); the {workers} workers were "
             f"running seeds {seeds[0]}..{seeds[-1]}; no result was written. Rerun with "
             "eval.workers=1 to see the failing episode's error in this process"
         ) from error
+    results = [EvalResult.from_episodes(c, *part) for c, part in zip(chunks, parts, strict=True)]
+    return merge_results(results, seeds)
+
+
+def merge_results(parts: Sequence[EvalResult], seeds: Sequence[int]) -> EvalResult:
+    """One result over ``seeds`` from results on disjoint subsets of them (e.g. one per rank)."""
     by_seed = {}
-    for chunk, (successes, lengths) in zip(chunks, parts, strict=True):
-        by_seed.update({s: (ok, n) for s, ok, n in zip(chunk, successes, lengths, strict=True)})
+    for part in parts:
+        by_seed.update(
+            {s: (ok, n) for s, ok, n in zip(part.seeds, part.successes, part.lengths, strict=True)}
+        )
+    missing = sorted(set(seeds) - set(by_seed))
+    if missing:
+        raise ValueError(f"no result for evaluation seeds {missing[:5]}")
     return EvalResult.from_episodes(
         seeds, [by_seed[s][0] for s in seeds], [by_seed[s][1] for s in seeds]
     )

@@ -18,7 +18,8 @@ from rcp_modules.act import ACTConfig, act_preset
 from rcp_modules.data.buffer import load_windows, make_replay_buffer
 from rcp_modules.data.collect import CollectConfig, collect
 from rcp_modules.data.robomimic import demo_names
-from rcp_modules.evaluation import EvalConfig, evaluate_policy
+from rcp_modules.distributed import Distributed, init_distributed, shutdown_distributed
+from rcp_modules.evaluation import EvalConfig, evaluate_policy, merge_results
 from rcp_modules.keys import ANCHOR_NAME, camera_name
 from rcp_modules.onnx_export import export_and_check, random_observations
 from rcp_modules.presets import RCPConfig, preset
@@ -191,16 +192,29 @@ def save_training_curve(rows: dict[int, dict[str, float]], path: Path) -> None:
     plt.close(fig)
 
 
-def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
-    """Generate or reuse demos, train, evaluate; write the outputs and return ``results.json``'s content."""
+def run(
+    cfg: DictConfig, out_dir: Path, distributed: Distributed | None = None
+) -> dict[str, Any] | None:
+    """Generate or reuse demos, train, evaluate; write the outputs and return ``results.json``'s content.
+
+    Under torchrun (``distributed``): rank 0 collects the demos, logs and writes every output;
+    each rank trains on its own samples and runs its share of the evaluation seeds; the
+    episodes are gathered into rank 0's ``results.json`` (other ranks return ``None``).
+    """
+    dist = distributed or Distributed()
+    main = dist.is_main
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    progress = bool(cfg.get("progress", True))
+    progress = bool(cfg.get("progress", True)) and main
     train_cfg = TrainConfig(
         **{k: v for k, v in OmegaConf.to_container(cfg.train).items() if k in TRAIN_KEYS}
     )
     eval_options = OmegaConf.to_container(cfg.eval).items()
     eval_cfg = EvalConfig(**{k: v for k, v in eval_options if k in EVAL_KEYS and v is not None})
+    if eval_cfg.episodes < dist.world_size:
+        raise ValueError(
+            f"eval.episodes={eval_cfg.episodes} is fewer than the {dist.world_size} processes"
+        )
     model_cfg = model_config(cfg)
     if eval_cfg.backend == "onnx" and model_cfg.policy != "rcp":
         raise ValueError(f"eval.backend='onnx' exports RCP policies only, not {model_cfg.policy!r}")
@@ -208,6 +222,9 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
     np.random.seed(cfg.seed)
     torch.manual_seed(cfg.seed)
 
+    if main:
+        ensure_demos(cfg, progress)
+    dist.barrier()
     path = ensure_demos(cfg, progress)
     state, cameras = observation_names(cfg)
     keys = list(dict.fromkeys([*state, *cameras, ANCHOR_NAME]))
@@ -215,48 +232,62 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
     train = windows("train")
     valid = windows("valid") if demo_names(path, "valid") else None
     spec = PolicySpec.from_data(model_cfg, train, state, cameras)
-    metrics = MetricsLog(
-        out_dir, cfg.logger.backend, cfg.logger.project, cfg.logger.get("mode", "offline")
-    )
+    metrics = None
+    if main:
+        logger = cfg.logger
+        metrics = MetricsLog(out_dir, logger.backend, logger.project, logger.get("mode", "offline"))
     trainer = Trainer(
         spec,
         train_cfg,
         make_replay_buffer(train, train_cfg.batch_size),
         make_replay_buffer(valid, train_cfg.batch_size) if valid is not None else None,
         out_dir / "checkpoint.pt",
-        extra={"config": OmegaConf.to_container(cfg, resolve=True)},
+        extra={
+            "config": OmegaConf.to_container(cfg, resolve=True),
+            "world_size": dist.world_size,
+        },
         log=metrics,
-        on_checkpoint=metrics.write,
+        on_checkpoint=metrics.write if metrics else None,
+        distributed=dist,
     )
+    if dist.enabled:
+        torch.manual_seed(cfg.seed + dist.rank)  # each rank samples its own windows
     if cfg.get("resume"):
         trainer.restore(cfg.resume)
-        metrics.load(Path(cfg.resume).parent / "metrics.csv")
+        if metrics:
+            metrics.load(Path(cfg.resume).parent / "metrics.csv")
     else:
         fit_normalization(trainer.policy, train)
     trainer.fit(progress)
-    metrics.write()
-    metrics.close()
-    save_training_curve(metrics.rows, out_dir / "training_curve.png")
+    policy = trainer.policy.cpu().eval()
+    if metrics:
+        metrics.write()
+        metrics.close()
+        save_training_curve(metrics.rows, out_dir / "training_curve.png")
 
     onnx_path, export = None, None
     if eval_cfg.backend == "onnx":
         onnx_path = out_dir / "policy.onnx"
-        export = export_and_check(
-            trainer.policy,
-            onnx_path,
-            trainer.policy.config.depth,
-            {"random": random_observations(trainer.policy, 100)},
-        )
+        if main:
+            export = export_and_check(
+                policy, onnx_path, policy.config.depth, {"random": random_observations(policy, 100)}
+            )
+        dist.barrier()
     start = time.perf_counter()
-    result = evaluate_policy(
+    part = evaluate_policy(
         spec.to_dict(),
-        trainer.policy.state_dict(),
+        policy.state_dict(),
         env_kwargs(cfg, evaluation=True),
         eval_cfg,
         progress,
-        out_dir / "videos",
+        out_dir / "videos" if main else None,
         onnx_path,
+        seeds=dist.shard(eval_cfg.seeds),
     )
+    parts = dist.all_gather(part)
+    if not main:
+        return None
+    result = merge_results(parts, eval_cfg.seeds)
     results = {
         "success_rate": result.success_rate,
         "ci95_low": result.ci95_low,
@@ -272,6 +303,8 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
         "model": cfg.model.preset,
         "execution": eval_cfg.execution,
         "backend": eval_cfg.backend,
+        "world_size": dist.world_size,
+        "global_batch_size": train_cfg.batch_size * dist.world_size,
         "demos": str(path),
         "n_train_windows": len(train),
         "episodes": {"seeds": result.seeds, "success": result.successes, "length": result.lengths},
@@ -298,12 +331,21 @@ def summary(results: dict[str, Any]) -> str:
     )
 
 
-def hydra_main(cfg: DictConfig) -> dict[str, Any]:
-    """The body of the hydra recipes: run in hydra's output directory and print the summary."""
+def hydra_main(cfg: DictConfig) -> dict[str, Any] | None:
+    """The body of the hydra recipes: run in hydra's output directory and print the summary.
+
+    Under torchrun every rank uses rank 0's output directory (hydra's time-stamped default
+    could differ by a second between ranks).
+    """
     from hydra.core.hydra_config import HydraConfig
 
-    out_dir = Path(HydraConfig.get().runtime.output_dir)
-    results = run(cfg, out_dir)
-    print(summary(results))
-    print(f"outputs: {out_dir}")
+    dist = init_distributed(cfg.train.get("device", "cpu"))
+    try:
+        out_dir = Path(dist.broadcast(HydraConfig.get().runtime.output_dir))
+        results = run(cfg, out_dir, dist)
+        if results is not None:
+            print(summary(results))
+            print(f"outputs: {out_dir}")
+    finally:
+        shutdown_distributed()
     return results

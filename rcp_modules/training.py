@@ -17,13 +17,15 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from tensordict import TensorDict
+from tensordict import TensorDict, TensorDictBase
+from torch import nn
 from torchrl.data import TensorDictReplayBuffer
 from tqdm import tqdm
 
 from rcp_modules.act import ACTActor, ACTConfig, ACTPolicy, ACTTrainingLoss
 from rcp_modules.cascade import CascadeActor, RecursiveCascadePolicy
 from rcp_modules.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from rcp_modules.distributed import Distributed
 from rcp_modules.keys import ACTION, OBSERVATION, observation_key
 from rcp_modules.loss import RCPLoss
 from rcp_modules.normalize import compute_stats
@@ -48,6 +50,7 @@ class TrainConfig:
     val_batches: int = 8
     ckpt_every: int = 500
     log_every: int = 50
+    device: str = "cpu"  # "cuda" trains on the GPU (cuda:LOCAL_RANK under torchrun)
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch_size", "val_every", "ckpt_every", "log_every", "val_batches"):
@@ -56,6 +59,12 @@ class TrainConfig:
         for name in ("lr", "backbone_lr"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"train.{name} must be positive, got {getattr(self, name)}")
+        try:
+            device = torch.device(self.device)
+        except RuntimeError as error:
+            raise ValueError(f"train.device: {error}") from None
+        if device.type == "cuda" and not torch.cuda.is_available():
+            raise ValueError(f"train.device={self.device!r}, but torch sees no CUDA device")
         if self.warmup_steps < 0 or self.grad_clip <= 0 or self.weight_decay < 0:
             raise ValueError(
                 "train.warmup_steps and train.weight_decay must be >= 0, train.grad_clip > 0"
@@ -194,8 +203,26 @@ def total_loss(losses: TensorDict) -> torch.Tensor:
     return sum(value for key, value in losses.items() if key.startswith("loss_"))
 
 
+class LossOutputs(nn.Module):
+    """A loss whose TensorDict output is returned as a dict, so ``DistributedDataParallel``
+    finds the tensors it must reduce (it looks into dicts, lists and tuples only)."""
+
+    def __init__(self, loss: nn.Module) -> None:
+        super().__init__()
+        self.loss = loss
+
+    def forward(self, tensordict: TensorDictBase) -> dict[str, torch.Tensor]:
+        return dict(self.loss(tensordict).items())
+
+
 class Trainer:
-    """Owns the model, loss, optimiser and schedule; ``fit`` runs to ``config.steps``."""
+    """Owns the model, loss, optimiser and schedule; ``fit`` runs to ``config.steps``.
+
+    Under ``torchrun`` (``distributed.enabled``) the loss runs in ``DistributedDataParallel``:
+    every rank samples its own batch of ``config.batch_size`` windows, gradients are averaged,
+    so parameters stay identical across ranks; only rank 0 validates, logs and writes the
+    checkpoint (with every rank's RNG state, so a resumed run samples as the stopped one would).
+    """
 
     def __init__(
         self,
@@ -207,10 +234,24 @@ class Trainer:
         extra: Mapping[str, Any] | None = None,
         log: Callable[[str, float, int], None] | None = None,
         on_checkpoint: Callable[[], None] | None = None,
+        distributed: Distributed | None = None,
     ) -> None:
         self.spec, self.config = spec, config
-        self.policy = spec.build()
-        self.loss = make_loss(self.policy, config)
+        self.distributed = distributed or Distributed()
+        self.device = torch.device(config.device)
+        if self.device.type == "cuda" and self.distributed.enabled:
+            self.device = torch.device("cuda", self.distributed.local_rank)
+        self.policy = spec.build().to(self.device)
+        self.loss = make_loss(self.policy, config).to(self.device)
+        self.objective: nn.Module = LossOutputs(self.loss)
+        if self.distributed.enabled:
+            from torch.nn.parallel import DistributedDataParallel
+
+            ids = [self.device.index] if self.device.type == "cuda" else None
+            # segment mode leaves the aggregator out of the graph, so some steps use a subset
+            self.objective = DistributedDataParallel(
+                self.objective, device_ids=ids, find_unused_parameters=True
+            )
         self.optimizer = make_optimizer(self.policy, config)
         self.scheduler = cosine_with_warmup(self.optimizer, config.warmup_steps, config.steps)
         self.train_buffer, self.valid_buffer = train_buffer, valid_buffer
@@ -222,6 +263,8 @@ class Trainer:
         self.wall_s = 0.0
 
     def state(self) -> dict[str, Any]:
+        """The checkpoint payload; a collective under torchrun (gathers every rank's RNG state)."""
+        rng = self.distributed.all_gather(torch.get_rng_state())
         return {
             "spec": self.spec.to_dict(),
             "model": self.policy.state_dict(),
@@ -229,16 +272,21 @@ class Trainer:
             "scheduler": self.scheduler.state_dict(),
             "step": self.step,
             "train_wall_s": self.wall_s,
-            "torch_rng": torch.get_rng_state(),
+            "torch_rng": rng[0],
+            "torch_rng_ranks": rng,
             **self.extra,
         }
 
     def save(self) -> Path:
-        return save_checkpoint(self.checkpoint_path, self.state())
+        """Write the checkpoint (rank 0); every rank must call it."""
+        state = self.state()
+        if self.distributed.is_main:
+            save_checkpoint(self.checkpoint_path, state)
+        return self.checkpoint_path
 
     def restore(self, path: str | Path) -> None:
         """Continue a stopped run: model, optimiser, schedule, step and RNG state."""
-        payload = load_checkpoint(path)
+        payload = load_checkpoint(path, map_location=self.device)
         saved = payload.get("spec")
         if not isinstance(saved, dict) or PolicySpec(**saved).to_dict() != self.spec.to_dict():
             raise ValueError(
@@ -249,7 +297,11 @@ class Trainer:
         self.scheduler.load_state_dict(payload["scheduler"])
         self.step = int(payload["step"])
         self.wall_s = float(payload.get("train_wall_s", 0.0))
-        torch.set_rng_state(payload["torch_rng"])
+        ranks = payload.get("torch_rng_ranks") or [payload["torch_rng"]]
+        if len(ranks) == self.distributed.world_size:
+            torch.set_rng_state(ranks[self.distributed.rank].cpu())
+        else:  # resumed on another number of processes: fresh, distinct streams per rank
+            torch.manual_seed(1_000_003 * self.step + self.distributed.rank)
 
     @torch.no_grad()
     def validate(self) -> dict[str, float]:
@@ -259,14 +311,15 @@ class Trainer:
         self.policy.eval()
         totals: dict[str, float] = defaultdict(float)
         for _ in range(self.config.val_batches):
-            for name, value in self.loss.validate(self.valid_buffer.sample()).items():
+            batch = self.valid_buffer.sample().to(self.device)
+            for name, value in self.loss.validate(batch).items():
                 totals[name] += value.item() / self.config.val_batches
         self.policy.train()
         return dict(totals)
 
     def train_step(self) -> tuple[TensorDict, torch.Tensor, torch.Tensor]:
         """One optimiser step on a sampled batch: the losses, their total and the gradient norm."""
-        losses = self.loss(self.train_buffer.sample())
+        losses = TensorDict(self.objective(self.train_buffer.sample().to(self.device)))
         loss = total_loss(losses)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -276,19 +329,27 @@ class Trainer:
         self.step += 1
         if not torch.isfinite(loss):
             raise FloatingPointError(f"training loss is {loss.item()} at step {self.step}")
+        if not torch.isfinite(grad_norm):  # under torchrun: another rank's loss was not finite
+            raise FloatingPointError(f"gradient norm is {grad_norm.item()} at step {self.step}")
         return losses, loss, grad_norm
 
     def fit(self, progress: bool = True) -> None:
         cfg = self.config
+        main = self.distributed.is_main
         self.policy.train()
         bar = tqdm(
-            total=cfg.steps, initial=self.step, desc="train", unit="step", disable=not progress
+            total=cfg.steps,
+            initial=self.step,
+            desc="train",
+            unit="step",
+            disable=not (progress and main),
         )
         start, start_step = time.perf_counter(), self.step
         while self.step < cfg.steps:
             losses, loss, grad_norm = self.train_step()
             elapsed = time.perf_counter() - start
-            if self.step % cfg.log_every == 0 or self.step == cfg.steps:
+            last = self.step == cfg.steps
+            if main and (self.step % cfg.log_every == 0 or last):
                 for key, value in losses.items():
                     self.log(f"train/{key}", value.item(), self.step)
                 self.log("train/grad_norm", grad_norm.item(), self.step)
@@ -296,13 +357,14 @@ class Trainer:
                 bar.set_postfix(
                     loss=f"{loss.item():.4f}", steps_s=f"{(self.step - start_step) / elapsed:.1f}"
                 )
-            if self.step % cfg.val_every == 0 or self.step == cfg.steps:
+            if main and (self.step % cfg.val_every == 0 or last):
                 for name, value in self.validate().items():
                     self.log(f"valid/{name}", value, self.step)
-            if self.step % cfg.ckpt_every == 0 or self.step == cfg.steps:
+            if self.step % cfg.ckpt_every == 0 or last:
                 self.wall_s += time.perf_counter() - start
                 start, start_step = time.perf_counter(), self.step
                 self.save()
-                self.on_checkpoint()
+                if main:
+                    self.on_checkpoint()
             bar.update(1)
         bar.close()

@@ -105,6 +105,27 @@ def corrupt(path, edit):
             r"demo 'demo_0', key 'num_samples'",
         ),
         (lambda f: f.__delitem__("mask"), r"missing split 'mask/train'"),
+        (
+            lambda f: (
+                f.__delitem__("data/demo_1/actions"),
+                f.create_dataset("data/demo_1/actions", data=np.full((6, 8), b"0.5")),
+            ),
+            r"demo 'demo_1', key 'actions': expected a float array, got dtype \|S3",
+        ),
+        (
+            lambda f: (
+                f.__delitem__("data/demo_0/obs/object-state"),
+                f.create_dataset("data/demo_0/obs/object-state", data=np.full((5, 10), b"x")),
+            ),
+            r"demo 'demo_0', key 'obs/object-state': expected a numeric array, got dtype \|S1",
+        ),
+        (
+            lambda f: (
+                f.__delitem__("data/demo_0/obs/agentview_image"),
+                f.create_dataset("data/demo_0/obs/agentview_image", data=np.zeros((5, 8, 6, 3))),
+            ),
+            r"demo 'demo_0', key 'obs/agentview_image': expected uint8 images, got dtype float64",
+        ),
     ],
 )
 def test_invalid_files_name_file_demo_and_key(tmp_path, edit, match):

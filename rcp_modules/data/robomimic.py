@@ -211,7 +211,10 @@ def _read_demo(path, group, name, obs_keys, action_space_name, with_states) -> E
             raise _fail(
                 path, name, key, f"missing {'group' if key == 'obs' else 'dataset'} {key!r}"
             )
-    actions = np.asarray(group["actions"][()], dtype=np.float32)
+    actions = np.asarray(group["actions"][()])
+    if actions.dtype.kind not in "fiu":
+        raise _fail(path, name, "actions", f"expected a float array, got dtype {actions.dtype}")
+    actions = actions.astype(np.float32)
     if actions.ndim != 2 or len(actions) == 0:
         raise _fail(
             path,
@@ -272,6 +275,10 @@ def _read_demo(path, group, name, obs_keys, action_space_name, with_states) -> E
 
 def _checked(path, demo, key, value, n, keep_precision: bool = False) -> np.ndarray:
     value = np.asarray(value)
+    if key.endswith(IMAGE_SUFFIX) and value.dtype != np.uint8:
+        raise _fail(path, demo, key, f"expected uint8 images, got dtype {value.dtype}")
+    if value.dtype.kind not in "fiub":
+        raise _fail(path, demo, key, f"expected a numeric array, got dtype {value.dtype}")
     if value.ndim == 0 or len(value) != n:
         raise _fail(
             path, demo, key, f"has {len(value) if value.ndim else 0} steps, 'actions' has {n}"
