@@ -243,14 +243,14 @@ class Trainer:
             self.device = torch.device("cuda", self.distributed.local_rank)
         self.policy = spec.build().to(self.device)
         self.loss = make_loss(self.policy, config).to(self.device)
-        self.objective: nn.Module = LossOutputs(self.loss)
+        self.ddp: nn.Module | None = None
         if self.distributed.enabled:
             from torch.nn.parallel import DistributedDataParallel
 
             ids = [self.device.index] if self.device.type == "cuda" else None
             # segment mode leaves the aggregator out of the graph, so some steps use a subset
-            self.objective = DistributedDataParallel(
-                self.objective, device_ids=ids, find_unused_parameters=True
+            self.ddp = DistributedDataParallel(
+                LossOutputs(self.loss), device_ids=ids, find_unused_parameters=True
             )
         self.optimizer = make_optimizer(self.policy, config)
         self.scheduler = cosine_with_warmup(self.optimizer, config.warmup_steps, config.steps)
@@ -319,7 +319,8 @@ class Trainer:
 
     def train_step(self) -> tuple[TensorDict, torch.Tensor, torch.Tensor]:
         """One optimiser step on a sampled batch: the losses, their total and the gradient norm."""
-        losses = TensorDict(self.objective(self.train_buffer.sample().to(self.device)))
+        batch = self.train_buffer.sample().to(self.device)
+        losses = TensorDict(self.ddp(batch)) if self.ddp is not None else self.loss(batch)
         loss = total_loss(losses)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()

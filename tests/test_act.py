@@ -2,6 +2,7 @@
 
 import json
 import subprocess
+import sys
 
 import pytest
 import torch
@@ -211,6 +212,20 @@ def test_bc_act_recipe_end_to_end(tmp_path):
     policy, payload = load_policy(run_dir / "checkpoint.pt")
     assert isinstance(policy, ACTPolicy) and ANCHOR in policy.in_keys
     assert payload["config"]["model"]["policy"] == "act"
+
+    table = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "success_table.py"), str(run_dir)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert table.returncode == 0, table.stderr[-2000:]
+    wins = sum(results["episodes"]["success"])
+    params = sum(p.numel() for p in load_policy(run_dir / "checkpoint.pt")[0].parameters())
+    row = (
+        f"| Lift | ACT | small | {params / 1e6:.1f} M | {results['success_rate']:.0%} ({wins}/2) |"
+    )
+    assert row in table.stdout
 
     onnx = subprocess.run(
         [*command, "eval.backend=onnx"], capture_output=True, text=True, timeout=600

@@ -234,6 +234,7 @@ def test_wilson_interval_hand_values():
     [
         (lambda: TrainConfig(lr=-1e-4), "train.lr must be positive"),
         (lambda: TrainConfig(steps=0), "train.steps"),
+        (lambda: TrainConfig(device="gpu0"), "train.device: .*gpu0"),
         (
             lambda: EvalConfig(episodes=2, workers=3),
             r"eval.workers must be in \[1, eval.episodes=2\]",
