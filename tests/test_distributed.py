@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 
+import pytest
 import torch
 
 from rcp_modules.checkpoint import load_checkpoint
@@ -45,7 +46,15 @@ def test_two_ranks_stay_identical_and_match_one_process(tmp_path):
     assert payload["step"] == 4 and len(payload["torch_rng_ranks"]) == 2
 
 
-def test_torchrun_recipe_trains_on_two_ranks_and_gathers_the_evaluation(tmp_path):
+ACT_TINY = [
+    "+model.overrides.hidden_dim=32",
+    "+model.overrides.encoder_layers=1",
+    "+model.overrides.decoder_layers=1",
+]
+
+
+@pytest.mark.parametrize("recipe", ["bc_rcp", "bc_act"])
+def test_torchrun_recipe_trains_on_two_ranks_and_gathers_the_evaluation(tmp_path, recipe):
     command = recipe_command(
         tmp_path,
         tmp_path / "unused",
@@ -61,12 +70,16 @@ def test_torchrun_recipe_trains_on_two_ranks_and_gathers_the_evaluation(tmp_path
     )
     script, *overrides = command[1:]
     overrides = [o for o in overrides if not o.startswith("hydra.run.dir=")]
+    if recipe == "bc_act":
+        script = str(ROOT / "recipes" / "bc_act.py")
+        overrides = [o for o in overrides if not o.startswith("+model.overrides")] + ACT_TINY
     done = torchrun(script, *overrides, cwd=tmp_path)  # hydra's time-stamped run dir
     assert done.returncode == 0, done.stderr[-3000:]
     runs = [p.parent for p in (tmp_path / "outputs").rglob("results.json")]
     assert len(runs) == 1, runs  # both ranks wrote into rank 0's directory
     results = json.loads((runs[0] / "results.json").read_text())
     assert results["world_size"] == 2 and results["global_batch_size"] == 128
+    assert results["policy"] == recipe.removeprefix("bc_")
     assert results["train_steps"] == 4 and results["n_episodes"] == 3
     assert results["episodes"]["seeds"] == [1_000_000, 1_000_001, 1_000_002]
     assert results["episodes"]["length"] == [8, 8, 8]
