@@ -21,10 +21,11 @@ from torch import Tensor, nn
 from torchrl.modules.models import ACTModel
 from torchrl.objectives import ACTLoss
 
+from rcp_modules.cascade import ChunkActor
 from rcp_modules.keys import ACTION, ACTION_CHUNK, ACTION_IS_PAD
 from rcp_modules.loss import masked_l1
 from rcp_modules.normalize import Stats, ZScore, set_stats
-from rcp_modules.validation import check_batch, check_input, missing_keys_error
+from rcp_modules.validation import check_batch, check_input
 
 FLAT_OBSERVATION = ("act", "observation")
 NORMALIZED_CHUNK = ("act", "action_chunk")
@@ -171,25 +172,15 @@ class ACTPolicy(nn.Module):
         return chunk.reshape(*batch, *chunk.shape[1:])
 
 
-class ACTActor(TensorDictModule):
+class ACTActor(ChunkActor):
     """TorchRL actor around :class:`ACTPolicy`: observation keys in, ``"action_chunk"`` out."""
 
     def __init__(self, policy: ACTPolicy, out_key: NestedKey = ACTION_CHUNK) -> None:
-        super().__init__(policy, in_keys=policy.in_keys, out_keys=[out_key])
+        super().__init__(policy, out_key)
 
     @property
     def policy(self) -> ACTPolicy:
         return self.module
-
-    @property
-    def action_horizon(self) -> int:
-        return self.policy.horizon
-
-    def forward(self, tensordict: TensorDictBase, *args, **kwargs) -> TensorDictBase:
-        missing = [key for key in self.in_keys if tensordict.get(key, None) is None]
-        if missing:
-            raise missing_keys_error(missing, self.policy.input_shapes(), tensordict)
-        return super().forward(tensordict, *args, **kwargs)
 
 
 class ACTTrainingLoss(nn.Module):

@@ -101,6 +101,11 @@ class RecursiveCascadePolicy(nn.Module):
         return shapes
 
     @property
+    def horizon(self) -> int:
+        """Actions per full-depth chunk, ``k**depth``."""
+        return self.tree.horizon
+
+    @property
     def normalizers(self) -> dict[NestedKey, ZScore]:
         """Every z-score module, by the key whose statistics it needs (``"action"`` for actions)."""
         return {ACTION: self.action_normalizer, **self.observation_encoder.normalizers}
@@ -222,7 +227,29 @@ class RecursiveCascadePolicy(nn.Module):
         return chunk.reshape(*batch, *chunk.shape[1:])
 
 
-class CascadeActor(TensorDictModule):
+class ChunkActor(TensorDictModule):
+    """A TorchRL actor around a chunking policy module: its ``in_keys`` in, ``"action_chunk"``
+    ``[..., H, A]`` out; a missing observation raises naming the keys and the expected shapes.
+
+    The module needs ``in_keys``, ``input_shapes()`` and ``horizon``.
+    """
+
+    def __init__(self, policy: nn.Module, out_key: NestedKey = ACTION_CHUNK) -> None:
+        super().__init__(policy, in_keys=policy.in_keys, out_keys=[out_key])
+
+    @property
+    def action_horizon(self) -> int:
+        """Consecutive actions per chunk, what the executors step through."""
+        return self.module.horizon
+
+    def forward(self, tensordict: TensorDictBase, *args, **kwargs) -> TensorDictBase:
+        missing = [key for key in self.in_keys if tensordict.get(key, None) is None]
+        if missing:
+            raise missing_keys_error(missing, self.module.input_shapes(), tensordict)
+        return super().forward(tensordict, *args, **kwargs)
+
+
+class CascadeActor(ChunkActor):
     """TorchRL actor around :class:`RecursiveCascadePolicy`.
 
     ``in_keys``: the policy's observation keys (low-dimensional entries, camera images, the
@@ -231,19 +258,8 @@ class CascadeActor(TensorDictModule):
     """
 
     def __init__(self, policy: RecursiveCascadePolicy, out_key: NestedKey = ACTION_CHUNK) -> None:
-        super().__init__(policy, in_keys=policy.in_keys, out_keys=[out_key])
+        super().__init__(policy, out_key)
 
     @property
     def policy(self) -> RecursiveCascadePolicy:
         return self.module
-
-    @property
-    def action_horizon(self) -> int:
-        """Consecutive actions per chunk (``k**L``), what the executors step through."""
-        return self.policy.tree.horizon
-
-    def forward(self, tensordict: TensorDictBase, *args, **kwargs) -> TensorDictBase:
-        missing = [key for key in self.in_keys if tensordict.get(key, None) is None]
-        if missing:
-            raise missing_keys_error(missing, self.policy.input_shapes(), tensordict)
-        return super().forward(tensordict, *args, **kwargs)

@@ -23,7 +23,7 @@ from rcp_modules.training import (
     make_actor,
 )
 from tests.helpers import ACTION_DIM, OBJECT, episode, observation_batch
-from tests.test_recipe import ROOT, recipe_command
+from tests.test_recipe import ROOT, SHORT_RUN, recipe_command
 
 TINY_ACT = ACTConfig(
     chunk_size=8, hidden_dim=32, num_heads=4, encoder_layers=1, decoder_layers=2, ffn_dim=64
@@ -182,24 +182,8 @@ def test_trainer_fits_act_and_logs_its_validation_metric(tmp_path):
 def test_bc_act_recipe_end_to_end(tmp_path):
     run_dir = tmp_path / "run"
     command = recipe_command(
-        tmp_path,
-        run_dir,
-        "data.n_demos=2",
-        "data.valid_fraction=0.5",
-        "train.steps=4",
-        "train.warmup_steps=1",
-        "train.val_every=2",
-        "train.ckpt_every=2",
-        "eval.episodes=2",
-        "eval.horizon=10",
+        tmp_path, run_dir, *SHORT_RUN, "eval.episodes=2", "eval.horizon=10", recipe="bc_act"
     )
-    command[1] = str(ROOT / "recipes" / "bc_act.py")
-    command = [a for a in command if not a.startswith("+model.overrides")]
-    command += [
-        "+model.overrides.hidden_dim=32",
-        "+model.overrides.encoder_layers=1",
-        "+model.overrides.decoder_layers=1",
-    ]
     done = subprocess.run(command, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     results = json.loads((run_dir / "results.json").read_text())

@@ -10,7 +10,7 @@ import torch
 
 from rcp_modules.checkpoint import load_checkpoint
 from tests.distributed_job import FixedBatch, dataset, gradients, train
-from tests.test_recipe import ROOT, recipe_command
+from tests.test_recipe import ROOT, SHORT_RUN, recipe_command
 
 
 def torchrun(*args: str, cwd=ROOT, timeout: int = 600) -> subprocess.CompletedProcess:
@@ -46,34 +46,13 @@ def test_two_ranks_stay_identical_and_match_one_process(tmp_path):
     assert payload["step"] == 4 and len(payload["torch_rng_ranks"]) == 2
 
 
-ACT_TINY = [
-    "+model.overrides.hidden_dim=32",
-    "+model.overrides.encoder_layers=1",
-    "+model.overrides.decoder_layers=1",
-]
-
-
 @pytest.mark.parametrize("recipe", ["bc_rcp", "bc_act"])
 def test_torchrun_recipe_trains_on_two_ranks_and_gathers_the_evaluation(tmp_path, recipe):
     command = recipe_command(
-        tmp_path,
-        tmp_path / "unused",
-        "data.n_demos=2",
-        "data.valid_fraction=0.5",
-        "train.steps=4",
-        "train.warmup_steps=1",
-        "train.val_every=2",
-        "train.ckpt_every=2",
-        "train.log_every=1",
-        "eval.episodes=3",
-        "eval.horizon=8",
-    )
-    script, *overrides = command[1:]
-    overrides = [o for o in overrides if not o.startswith("hydra.run.dir=")]
-    if recipe == "bc_act":
-        script = str(ROOT / "recipes" / "bc_act.py")
-        overrides = [o for o in overrides if not o.startswith("+model.overrides")] + ACT_TINY
-    done = torchrun(script, *overrides, cwd=tmp_path)  # hydra's time-stamped run dir
+        tmp_path, None, *SHORT_RUN, "train.log_every=1", "eval.episodes=3", "eval.horizon=8",
+        recipe=recipe,
+    )  # fmt: skip
+    done = torchrun(*command[1:], cwd=tmp_path)  # hydra's time-stamped run dir
     assert done.returncode == 0, done.stderr[-3000:]
     runs = [p.parent for p in (tmp_path / "outputs").rglob("results.json")]
     assert len(runs) == 1, runs  # both ranks wrote into rank 0's directory

@@ -20,18 +20,32 @@ TINY = [
     "+model.overrides.num_blocks=1",
     "+model.overrides.encoder_layers=1",
 ]
+TINY_ACT = [
+    "+model.overrides.hidden_dim=32",
+    "+model.overrides.encoder_layers=1",
+    "+model.overrides.decoder_layers=1",
+]
+SHORT_RUN = [  # 2 demos, 4 steps with validation and a checkpoint every 2
+    "data.n_demos=2",
+    "data.valid_fraction=0.5",
+    "train.steps=4",
+    "train.warmup_steps=1",
+    "train.val_every=2",
+    "train.ckpt_every=2",
+]
 
 
-def recipe_command(tmp_path: Path, run_dir: Path, *overrides: str) -> list[str]:
-    """``python recipes/bc_rcp.py`` on Lift with a tiny model, demos cached under ``tmp_path``."""
-    script = str(ROOT / "recipes" / "bc_rcp.py")
-    common = [
-        "env=Lift",
-        f"data.cache_dir={tmp_path / 'demos'}",
-        "progress=false",
-        f"hydra.run.dir={run_dir}",
-    ]
-    return [sys.executable, script, *common, *TINY, *overrides]
+def recipe_command(
+    tmp_path: Path, run_dir: Path | None, *overrides: str, recipe: str = "bc_rcp"
+) -> list[str]:
+    """``python recipes/<recipe>.py`` on Lift with a tiny model, demos cached under ``tmp_path``;
+    ``run_dir=None`` leaves hydra its time-stamped run directory."""
+    script = str(ROOT / "recipes" / f"{recipe}.py")
+    common = ["env=Lift", f"data.cache_dir={tmp_path / 'demos'}", "progress=false"]
+    if run_dir is not None:
+        common.append(f"hydra.run.dir={run_dir}")
+    model = TINY_ACT if recipe == "bc_act" else TINY
+    return [sys.executable, script, *common, *model, *overrides]
 
 
 def test_tiny_end_to_end_run_writes_all_outputs(tmp_path):
