@@ -272,7 +272,6 @@ class Trainer:
             "scheduler": self.scheduler.state_dict(),
             "step": self.step,
             "train_wall_s": self.wall_s,
-            "torch_rng": rng[0],
             "torch_rng_ranks": rng,
             **self.extra,
         }
@@ -297,7 +296,7 @@ class Trainer:
         self.scheduler.load_state_dict(payload["scheduler"])
         self.step = int(payload["step"])
         self.wall_s = float(payload.get("train_wall_s", 0.0))
-        ranks = payload.get("torch_rng_ranks") or [payload["torch_rng"]]
+        ranks = payload.get("torch_rng_ranks") or [payload["torch_rng"]]  # older: one process
         if len(ranks) == self.distributed.world_size:
             torch.set_rng_state(ranks[self.distributed.rank].cpu())
         else:  # resumed on another number of processes: fresh, distinct streams per rank
