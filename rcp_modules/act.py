@@ -10,7 +10,7 @@ comparison is on state observations.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass
 from typing import Any, ClassVar
 
 import torch
@@ -25,6 +25,7 @@ from rcp_modules.cascade import ChunkActor
 from rcp_modules.keys import ACTION, ACTION_CHUNK, ACTION_IS_PAD
 from rcp_modules.loss import masked_l1
 from rcp_modules.normalize import Stats, ZScore, set_stats
+from rcp_modules.presets import check_fields, from_preset
 from rcp_modules.validation import check_batch, check_input
 
 FLAT_OBSERVATION = ("act", "observation")
@@ -48,26 +49,26 @@ class ACTConfig:
     kl_weight: float = 10.0
 
     def __post_init__(self) -> None:
-        expected = {
-            "chunk_size": (self.chunk_size >= 1, ">= 1"),
-            "hidden_dim": (
-                self.hidden_dim >= 2 and self.hidden_dim % 2 == 0,
-                "a positive even number",
-            ),
-            "num_heads": (
-                self.num_heads >= 1 and self.hidden_dim % self.num_heads == 0,
-                "a divisor of hidden_dim",
-            ),
-            "encoder_layers": (self.encoder_layers >= 1, ">= 1"),
-            "decoder_layers": (self.decoder_layers >= 1, ">= 1"),
-            "ffn_dim": (self.ffn_dim >= 1, ">= 1"),
-            "latent_dim": (self.latent_dim >= 1, ">= 1"),
-            "dropout": (0.0 <= self.dropout < 1.0, "in [0, 1)"),
-            "kl_weight": (self.kl_weight >= 0, ">= 0"),
-        }
-        for name, (ok, what) in expected.items():
-            if not ok:
-                raise ValueError(f"ACTConfig.{name} must be {what}, got {getattr(self, name)!r}")
+        check_fields(
+            self,
+            {
+                "chunk_size": (self.chunk_size >= 1, ">= 1"),
+                "hidden_dim": (
+                    self.hidden_dim >= 2 and self.hidden_dim % 2 == 0,
+                    "a positive even number",
+                ),
+                "num_heads": (
+                    self.num_heads >= 1 and self.hidden_dim % self.num_heads == 0,
+                    "a divisor of hidden_dim",
+                ),
+                "encoder_layers": (self.encoder_layers >= 1, ">= 1"),
+                "decoder_layers": (self.decoder_layers >= 1, ">= 1"),
+                "ffn_dim": (self.ffn_dim >= 1, ">= 1"),
+                "latent_dim": (self.latent_dim >= 1, ">= 1"),
+                "dropout": (0.0 <= self.dropout < 1.0, "in [0, 1)"),
+                "kl_weight": (self.kl_weight >= 0, ">= 0"),
+            },
+        )
 
     @property
     def horizon(self) -> int:
@@ -85,13 +86,7 @@ ACT_PRESETS: dict[str, dict[str, Any]] = {
 
 def act_preset(name: str, **overrides: Any) -> ACTConfig:
     """The named ACT preset with any field overridden, e.g. ``act_preset("small", chunk_size=64)``."""
-    if name not in ACT_PRESETS:
-        raise ValueError(f"unknown ACT preset {name!r}; expected one of {sorted(ACT_PRESETS)}")
-    valid = {f.name for f in fields(ACTConfig)}
-    unknown = sorted(set(overrides) - valid)
-    if unknown:
-        raise ValueError(f"unknown ACTConfig fields {unknown}; valid fields are {sorted(valid)}")
-    return replace(ACTConfig(**ACT_PRESETS[name]), **overrides)
+    return from_preset(ACTConfig, ACT_PRESETS, name, overrides, "ACT preset")
 
 
 class ACTPolicy(nn.Module):

@@ -3,7 +3,18 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields, replace
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeVar
+
+C = TypeVar("C")
+
+
+def check_fields(config: Any, checks: dict[str, tuple[bool, str]]) -> None:
+    """Raise for the first field whose check fails: ``{name: (ok, what it must be)}``."""
+    for name, (ok, expected) in checks.items():
+        if not ok:
+            raise ValueError(
+                f"{type(config).__name__}.{name} must be {expected}, got {getattr(config, name)!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -24,31 +35,25 @@ class RCPConfig:
     frozen_batchnorm: bool = False
 
     def __post_init__(self) -> None:
-        checks = {
-            "k": self.k >= 2,
-            "depth": self.depth >= 1,
-            "embed_dim": self.embed_dim >= 4 and self.embed_dim % 4 == 0,
-            "num_heads": self.num_heads >= 1 and self.embed_dim % self.num_heads == 0,
-            "num_blocks": self.num_blocks >= 1,
-            "encoder_layers": self.encoder_layers >= 0,
-            "ffn_ratio": self.ffn_ratio >= 1,
-            "dropout": 0.0 <= self.dropout < 1.0,
-        }
-        expected = {
-            "k": "an integer >= 2",
-            "depth": "an integer >= 1",
-            "embed_dim": "a positive multiple of 4",
-            "num_heads": "a divisor of embed_dim",
-            "num_blocks": ">= 1",
-            "encoder_layers": ">= 0",
-            "ffn_ratio": ">= 1",
-            "dropout": "in [0, 1)",
-        }
-        for name, ok in checks.items():
-            if not ok:
-                raise ValueError(
-                    f"RCPConfig.{name} must be {expected[name]}, got {getattr(self, name)!r}"
-                )
+        check_fields(
+            self,
+            {
+                "k": (self.k >= 2, "an integer >= 2"),
+                "depth": (self.depth >= 1, "an integer >= 1"),
+                "embed_dim": (
+                    self.embed_dim >= 4 and self.embed_dim % 4 == 0,
+                    "a positive multiple of 4",
+                ),
+                "num_heads": (
+                    self.num_heads >= 1 and self.embed_dim % self.num_heads == 0,
+                    "a divisor of embed_dim",
+                ),
+                "num_blocks": (self.num_blocks >= 1, ">= 1"),
+                "encoder_layers": (self.encoder_layers >= 0, ">= 0"),
+                "ffn_ratio": (self.ffn_ratio >= 1, ">= 1"),
+                "dropout": (0.0 <= self.dropout < 1.0, "in [0, 1)"),
+            },
+        )
 
     @property
     def horizon(self) -> int:
@@ -69,12 +74,25 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
-def preset(name: str, **overrides: Any) -> RCPConfig:
-    """The named preset of Table A.1 with any field overridden, e.g. ``preset("small", depth=3)``."""
-    if name not in PRESETS:
-        raise ValueError(f"unknown preset {name!r}; expected one of {sorted(PRESETS)}")
-    valid = {f.name for f in fields(RCPConfig)}
+def from_preset(
+    config_class: type[C],
+    presets: dict[str, dict[str, Any]],
+    name: str,
+    overrides: dict,
+    label: str,
+) -> C:
+    """``config_class`` at the named preset with ``overrides``; unknown names and fields raise."""
+    if name not in presets:
+        raise ValueError(f"unknown {label} {name!r}; expected one of {sorted(presets)}")
+    valid = {f.name for f in fields(config_class)}
     unknown = sorted(set(overrides) - valid)
     if unknown:
-        raise ValueError(f"unknown RCPConfig fields {unknown}; valid fields are {sorted(valid)}")
-    return replace(RCPConfig(**PRESETS[name]), **overrides)
+        raise ValueError(
+            f"unknown {config_class.__name__} fields {unknown}; valid fields are {sorted(valid)}"
+        )
+    return replace(config_class(**presets[name]), **overrides)
+
+
+def preset(name: str, **overrides: Any) -> RCPConfig:
+    """The named preset of Table A.1 with any field overridden, e.g. ``preset("small", depth=3)``."""
+    return from_preset(RCPConfig, PRESETS, name, overrides, "preset")

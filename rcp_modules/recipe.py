@@ -115,13 +115,21 @@ def ensure_demos(cfg: DictConfig, progress: bool) -> Path:
     return path
 
 
+def policy_kind(cfg: DictConfig) -> str:
+    """``model.policy`` of a run: ``"rcp"`` (the default) or ``"act"``."""
+    kind = cfg.model.get("policy", "rcp")
+    if kind not in POLICIES:
+        raise ValueError(f"model.policy must be one of {POLICIES}, got {kind!r}")
+    return kind
+
+
 def observation_names(cfg: DictConfig) -> tuple[list[str], list[str]]:
     """The run's low-dimensional and camera observation names.
 
     RCP reads the anchor on its own (it starts the cascade); ACT gets it as one more state entry.
     """
     state = list(cfg.env.proprio_keys) + (list(cfg.env.object_keys) if cfg.obs.object_state else [])
-    if cfg.model.get("policy", "rcp") == "act":
+    if policy_kind(cfg) == "act":
         state.append(ANCHOR_NAME)
     return state, [camera_name(camera) for camera in cfg.obs.cameras]
 
@@ -144,11 +152,8 @@ def env_kwargs(cfg: DictConfig, evaluation: bool = False) -> dict[str, Any]:
 def model_config(cfg: DictConfig) -> RCPConfig | ACTConfig:
     """The run's architecture: ``model.policy`` (``rcp``, the default, or ``act``) at ``model.preset``."""
     overrides = OmegaConf.to_container(cfg.model.overrides)
-    kind = cfg.model.get("policy", "rcp")
-    if kind == "act":
+    if policy_kind(cfg) == "act":
         return act_preset(cfg.model.preset, **overrides)
-    if kind != "rcp":
-        raise ValueError(f"model.policy must be one of {POLICIES}, got {kind!r}")
     return preset(cfg.model.preset, **overrides)
 
 

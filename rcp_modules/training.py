@@ -71,6 +71,9 @@ class TrainConfig:
             )
 
 
+POLICIES = ("rcp", "act")
+
+
 @dataclass
 class PolicySpec:
     """What it takes to rebuild a policy: its kind, architecture, observation shapes, action size.
@@ -131,9 +134,6 @@ class PolicySpec:
             "cameras": self.cameras,
             "policy": self.policy,
         }
-
-
-POLICIES = ("rcp", "act")
 
 
 def make_actor(policy: RecursiveCascadePolicy | ACTPolicy) -> CascadeActor | ACTActor:

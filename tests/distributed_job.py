@@ -8,7 +8,8 @@ import torch
 
 from rcp_modules.data.buffer import make_replay_buffer
 from rcp_modules.distributed import init_distributed, shutdown_distributed
-from rcp_modules.training import TrainConfig, Trainer, fit_normalization
+from rcp_modules.presets import preset
+from rcp_modules.training import PolicySpec, TrainConfig, Trainer, fit_normalization
 from tests.helpers import observation_batch
 
 
@@ -22,10 +23,7 @@ class FixedBatch:
         return self.batch.clone()
 
 
-def tiny_spec():
-    from rcp_modules.presets import preset
-    from rcp_modules.training import PolicySpec
-
+def tiny_spec() -> PolicySpec:
     model = preset("small", embed_dim=32, num_heads=4, num_blocks=1, encoder_layers=1, dropout=0.0)
     return PolicySpec(model=model.to_dict(), action_dim=8, state={"object-state": 10})
 
