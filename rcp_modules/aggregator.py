@@ -19,5 +19,5 @@ class LatentAggregator(nn.Module):
 
     def forward(self, z: Tensor) -> Tensor:
         b, n, k, d = z.shape
-        kv = self.attn.project_kv(self.norm(z).reshape(b * n, k, d))
+        kv = self.attn.project_kv(self.norm(z).reshape(-1, d), k)  # from [B*N*k, D] rows
         return self.attn.attend(self.query.expand(b * n, 1, d), kv).reshape(b, n, d)

@@ -165,9 +165,11 @@ class ObservationEncoder(nn.Module):
             for cam, x, emb in zip(self.cameras, images, camera_embeddings, strict=True)
         ]
         x = torch.cat(tokens, dim=1)  # [B, T, D]
+        _, t, d = x.shape
+        x = x.reshape(-1, d)  # [B*T, D] token rows
         for layer in self.layers:
-            x = layer(x)
-        return self.norm(x).reshape(*batch, x.shape[1], x.shape[2])  # [..., T, D]
+            x = layer(x, t)
+        return self.norm(x).reshape(*batch, t, d)  # [..., T, D]
 
 
 class WaypointEncoder(nn.Module):

@@ -20,7 +20,11 @@ LEVEL, LATENT, START, END, FIRST_MASK = range(5)
 
 
 class GeneratorBlock(nn.Module):
-    """Self-attention within each segment, cross-attention to ``t_obs``, feed-forward."""
+    """Self-attention within each segment, cross-attention to ``t_obs``, feed-forward.
+
+    Works on token rows ``[B*N*P, D]`` (segment after segment, ``P`` rows each), so that every
+    projection is one 2-D matrix product (a ``Gemm`` with its bias in an ONNX export).
+    """
 
     def __init__(self, dim: int, num_heads: int, ffn_dim: int, dropout: float = 0.0) -> None:
         super().__init__()
@@ -32,18 +36,29 @@ class GeneratorBlock(nn.Module):
         self.ffn = FeedForward(dim, ffn_dim, dropout)
         self.drop = nn.Dropout(dropout)
 
-    def forward(self, x: Tensor, memory_kv: KeyValue) -> Tensor:
-        """``x`` ``[B, N, P, D]`` (N segments of P tokens); ``memory_kv`` this block's projected
-        observation keys/values, 2 x ``[B, h, T, D/h]``."""
-        b, n, p, d = x.shape
-        h = self.self_attn(self.norm_self(x).reshape(b * n, p, d))  # [B*N, P, D]
-        x = x + self.drop(h.reshape(b, n, p, d))
+    def forward(
+        self,
+        x: Tensor,
+        memory_kv: KeyValue,
+        segments: int,
+        length: int,
+        keep: Tensor | None = None,
+    ) -> Tensor:
+        """Token rows ``x`` ``[B*N*P, D]`` of ``segments`` (N) segments per batch element, each
+        of ``length`` (P) tokens; ``memory_kv`` this block's projected observation keys/values.
+
+        With ``keep`` (positions within a segment) only those rows go on past self-attention,
+        which still reads all ``P`` tokens: returns ``[B*N*len(keep), D]`` (else ``[B*N*P, D]``).
+        """
+        h = self.self_attn.self_attend(self.norm_self(x), length, keep)
+        if keep is not None:
+            d = x.shape[-1]
+            x = x.reshape(-1, length, d).index_select(1, keep).reshape(-1, d)  # [B*N*K, D]
+            length = keep.numel()
+        x = x + self.drop(h)
         # Cross-attention treats each query on its own: all N*P queries of a batch element attend
         # to one projection of that element's observation tokens.
-        h = self.cross_attn.attend(
-            self.norm_cross(x).reshape(b, n * p, d), memory_kv
-        )  # [B, N*P, D]
-        x = x + self.drop(h.reshape(b, n, p, d))
+        x = x + self.drop(self.cross_attn.attend(self.norm_cross(x), memory_kv, segments * length))
         return x + self.drop(self.ffn(self.norm_ffn(x)))
 
 
@@ -72,6 +87,8 @@ class RecursiveGenerator(nn.Module):
             GeneratorBlock(dim, num_heads, ffn_dim, dropout) for _ in range(num_blocks)
         )
         self.norm = nn.LayerNorm(dim)
+        outputs = torch.tensor([START, *range(FIRST_MASK, self.sequence_length)])
+        self.register_buffer("output_positions", outputs, persistent=False)  # [k]
 
     @property
     def sequence_length(self) -> int:
@@ -121,7 +138,10 @@ class RecursiveGenerator(nn.Module):
             latent: parent latents ``[B, N, D]``; ``None`` for the null token.
         """
         x = self.tokens(level, start, end, end_is_open, latent)
-        for block, kv in zip(self.blocks, memory_kv, strict=True):
-            x = block(x, kv)
-        x = self.norm(x)
-        return torch.cat([x[:, :, START : START + 1], x[:, :, FIRST_MASK:]], dim=2)  # [B, N, k, D]
+        _, n, p, d = x.shape
+        x = x.reshape(-1, d)  # [B*N*P, D] token rows
+        last = len(self.blocks) - 1
+        for i, (block, kv) in enumerate(zip(self.blocks, memory_kv, strict=True)):
+            # The last block computes only the k output positions past self-attention.
+            x = block(x, kv, n, p, self.output_positions if i == last else None)
+        return self.norm(x).reshape(-1, n, self.k, d)  # [B, N, k, D]

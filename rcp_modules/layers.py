@@ -24,29 +24,59 @@ class MultiHeadAttention(nn.Module):
         self.out = nn.Linear(dim, dim)
 
     def _split_heads(self, x: Tensor) -> Tensor:
+        if torch.onnx.is_in_onnx_export():
+            return x  # the ONNX Attention op splits the heads itself
         b, t, d = x.shape
         return x.view(b, t, self.num_heads, d // self.num_heads).transpose(1, 2)  # [B, h, T, D/h]
 
-    def project_kv(self, memory: Tensor) -> KeyValue:
-        """Keys and values ``[B, h, T, D/h]`` of ``memory`` ``[B, T, D]``."""
-        key, value = self.key_value(memory).chunk(2, dim=-1)
-        if torch.onnx.is_in_onnx_export():
-            return key, value  # the ONNX Attention op splits the heads itself
+    def project_kv(self, memory: Tensor, length: int | None = None) -> KeyValue:
+        """Keys and values ``[B, h, T, D/h]`` of ``memory`` ``[B, T, D]``, or of ``memory`` rows
+        ``[B*T, D]`` with ``length=T`` (a 2-D input keeps the projection one ``Gemm`` in ONNX)."""
+        kv = self.key_value(memory)
+        if length is not None:
+            kv = kv.reshape(-1, length, kv.shape[-1])  # [B, T, 2D]
+        key, value = kv.chunk(2, dim=-1)
         return self._split_heads(key), self._split_heads(value)
 
-    def attend(self, x: Tensor, kv: KeyValue) -> Tensor:
-        """Queries from ``x`` ``[B, Q, D]`` attend to projected keys/values; returns ``[B, Q, D]``."""
+    def attention(self, query: Tensor, kv: KeyValue) -> Tensor:
+        """Projected queries ``[B, Q, D]`` attend to projected keys/values: ``[B, Q, D]``, heads
+        merged, before the output projection."""
         if torch.onnx.is_in_onnx_export():
             # One opset-23 Attention node on [B, Q, D] / [B, T, D]: no head reshapes in the graph.
             h = self.num_heads
-            return self.out(
-                torch.onnx.ops.attention(self.query(x), *kv, q_num_heads=h, kv_num_heads=h)[0]
-            )
-        b, q, d = x.shape
-        query = self._split_heads(self.query(x))
+            return torch.onnx.ops.attention(query, *kv, q_num_heads=h, kv_num_heads=h)[0]
+        b, q, d = query.shape
         dropout = self.dropout if self.training else 0.0
-        out = F.scaled_dot_product_attention(query, *kv, dropout_p=dropout)  # [B, h, Q, D/h]
-        return self.out(out.transpose(1, 2).reshape(b, q, d))
+        out = F.scaled_dot_product_attention(self._split_heads(query), *kv, dropout_p=dropout)
+        return out.transpose(1, 2).reshape(b, q, d)
+
+    def attend(self, x: Tensor, kv: KeyValue, length: int | None = None) -> Tensor:
+        """Queries from ``x`` ``[B, Q, D]`` (or rows ``[B*Q, D]`` with ``length=Q``) attend to
+        projected keys/values; returns the same layout as ``x``."""
+        query = self.query(x)
+        if length is None:
+            return self.out(self.attention(query, kv))
+        d = query.shape[-1]
+        return self.out(self.attention(query.reshape(-1, length, d), kv).reshape(-1, d))
+
+    def self_attend(self, x: Tensor, length: int, keep: Tensor | None = None) -> Tensor:
+        """Self-attention within each sequence of ``length`` rows of ``x`` ``[B*T, D]``.
+
+        With ``keep`` (positions within a sequence) only their outputs are computed, attending
+        to all ``length`` tokens: ``[B*len(keep), D]`` (else ``[B*T, D]``).
+        """
+        d = x.shape[-1]
+        if torch.onnx.is_in_onnx_export():
+            # Queries, keys and values from one Gemm (onnxruntime folds the weight concatenation).
+            weight = torch.cat([self.query.weight, self.key_value.weight])
+            bias = torch.cat([self.query.bias, self.key_value.bias])
+            query, *kv = F.linear(x, weight, bias).reshape(-1, length, 3 * d).chunk(3, dim=-1)
+        else:
+            query = self.query(x).reshape(-1, length, d)  # [B, T, D]
+            kv = self.project_kv(x, length)
+        if keep is not None:
+            query = query.index_select(1, keep)  # [B, K, D]
+        return self.out(self.attention(query, kv).reshape(-1, d))
 
     def forward(self, x: Tensor, memory: Tensor | None = None) -> Tensor:
         return self.attend(x, self.project_kv(x if memory is None else memory))
@@ -60,7 +90,10 @@ class FeedForward(nn.Sequential):
 
 
 class SelfAttentionBlock(nn.Module):
-    """Pre-norm transformer encoder block: self-attention, then a feed-forward network."""
+    """Pre-norm transformer encoder block: self-attention, then a feed-forward network.
+
+    Works on token rows ``[B*T, D]`` (``T`` rows per sequence), like the generator's blocks.
+    """
 
     def __init__(self, dim: int, num_heads: int, ffn_dim: int, dropout: float = 0.0) -> None:
         super().__init__()
@@ -70,8 +103,9 @@ class SelfAttentionBlock(nn.Module):
         self.ffn = FeedForward(dim, ffn_dim, dropout)
         self.drop = nn.Dropout(dropout)
 
-    def forward(self, x: Tensor) -> Tensor:  # [B, T, D]
-        x = x + self.drop(self.attn(self.norm_attn(x)))
+    def forward(self, x: Tensor, length: int) -> Tensor:
+        """Token rows ``x`` ``[B*T, D]`` of sequences of ``length`` (T) tokens."""
+        x = x + self.drop(self.attn.self_attend(self.norm_attn(x), length))
         return x + self.drop(self.ffn(self.norm_ffn(x)))
 
 

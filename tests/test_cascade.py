@@ -52,13 +52,13 @@ def test_generator_sequence_is_k_plus_3_at_every_level(k, depth, horizon):
     policy = tiny_policy(k=k, depth=depth).eval()
     shapes = []
     policy.generator.blocks[0].register_forward_hook(
-        lambda mod, args, out: shapes.append(tuple(args[0].shape))
+        lambda mod, args, out: shapes.append((args[0].shape[0], *args[2:4]))  # rows, N, P
     )
     chunk = policy(*(observation_batch(2).get(key) for key in policy.in_keys))
     assert chunk.shape == (2, horizon, ACTION_DIM)
     assert len(shapes) == depth  # one batched generator call per level
-    for level, (b, n, p, _) in enumerate(shapes):
-        assert (b, n, p) == (2, k**level, k + 3)
+    for level, (rows, n, p) in enumerate(shapes):
+        assert (rows, n, p) == (2 * k**level * (k + 3), k**level, k + 3)
 
 
 @pytest.mark.parametrize("level", [0, 1, 2])
