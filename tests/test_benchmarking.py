@@ -1,8 +1,16 @@
 import pytest
 import torch
 
-from rcp_modules.benchmarking import count_flops, interleaved_median_ms, machine, onnx_op_profile
+from rcp_modules.benchmarking import (
+    count_flops,
+    interleaved_median_ms,
+    machine,
+    onnx_op_profile,
+    optimized_node_counts,
+    random_feed,
+)
 from rcp_modules.onnx_export import export_onnx
+from rcp_modules.onnx_policy import OnnxPolicy
 from tests.helpers import tiny_policy
 
 
@@ -38,3 +46,22 @@ def test_onnx_profile_shares_sum_to_one(tmp_path):
     assert sum(share for _, _, share in rows) == pytest.approx(1.0)
     assert list(tmp_path.iterdir()) == [path]  # the profiler's file is cleaned up
     assert "cores" in machine()
+
+
+def test_exported_projections_are_gemms(tmp_path):
+    """Token rows: every transformer projection runs as one Gemm in onnxruntime's graph."""
+    policy = tiny_policy(depth=2).eval()
+    blocks, layers, depth = policy.config.num_blocks, policy.config.encoder_layers, 2
+    counts = optimized_node_counts(export_onnx(policy, tmp_path / "m.onnx", depth))
+    # self + cross per generator block and level, one per encoder layer, the level-0 aggregator
+    assert counts["Attention"] == 2 * blocks * depth + layers + 1
+    # generator block: QKV, self out, cross query, cross out, 2 FFN; encoder layer: QKV, out, 2 FFN
+    assert counts["Gemm"] >= 6 * blocks * depth + 4 * layers
+
+
+def test_random_feed_matches_the_session_inputs(tmp_path):
+    session = OnnxPolicy(export_onnx(tiny_policy().eval(), tmp_path / "m.onnx", 1)).session
+    feed = random_feed(session)
+    assert [spec.name for spec in session.get_inputs()] == list(feed)
+    assert all(x.shape[0] == 1 and x.dtype.name == "float32" for x in feed.values())
+    assert session.run(None, feed)[0].shape[0] == 1
