@@ -35,7 +35,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=None, help="intra-op threads")
     args = parser.parse_args()
     if len(set(args.models)) != len(args.models):
-        parser.error("each model once")
+        parser.error("name each model once (they are timed by path)")
     policies = {path: OnnxPolicy(path, args.threads) for path in args.models}
     runners = {}
     for path, policy in policies.items():
