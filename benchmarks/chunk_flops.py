@@ -13,10 +13,10 @@ from __future__ import annotations
 import torch
 
 from rcp_modules.benchmarking import LIFT_STATE, count_flops, sgemm_peak_gflops
-from rcp_modules.cascade import RecursiveCascadePolicy
+from rcp_modules.deploy.onnx_export import random_observations
 from rcp_modules.keys import observation_key
-from rcp_modules.onnx_export import random_observations
-from rcp_modules.presets import preset
+from rcp_modules.policy.cascade import RecursiveCascadePolicy
+from rcp_modules.policy.presets import preset
 
 
 def chunk_flops(name: str, depth: int) -> int:

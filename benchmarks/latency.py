@@ -34,15 +34,15 @@ from rcp_modules.benchmarking import (
     count_flops,
     interleaved_median_ms,
     machine,
-    onnx_op_profile,
     sgemm_peak_gflops,
 )
-from rcp_modules.cascade import RecursiveCascadePolicy
-from rcp_modules.encoders import resnet18_trunk
+from rcp_modules.deploy.onnx_export import export_onnx, random_observations
+from rcp_modules.deploy.onnx_policy import OnnxPolicy
+from rcp_modules.deploy.profiling import onnx_op_profile
 from rcp_modules.keys import camera_key, observation_key
-from rcp_modules.onnx_export import export_onnx, random_observations
-from rcp_modules.onnx_policy import OnnxPolicy
-from rcp_modules.presets import preset
+from rcp_modules.policy.cascade import RecursiveCascadePolicy
+from rcp_modules.policy.encoders import resnet18_trunk
+from rcp_modules.policy.presets import preset
 
 ROOT = Path(__file__).resolve().parents[1]
 ACTION_DIM = 8

@@ -16,14 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from rcp_modules.benchmarking import (
-    interleaved_median_ms,
-    machine,
-    markdown_table,
-    optimized_node_counts,
-    random_feed,
-)
-from rcp_modules.onnx_policy import OnnxPolicy
+from rcp_modules.benchmarking import interleaved_median_ms, machine, markdown_table
+from rcp_modules.deploy.onnx_policy import OnnxPolicy
+from rcp_modules.deploy.profiling import optimized_node_counts, random_feed
 
 
 def main() -> None:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from rcp_modules.benchmarking import onnx_op_profile
+from rcp_modules.deploy.profiling import onnx_op_profile
 
 
 def main() -> None:

@@ -21,11 +21,11 @@ import tempfile
 import time
 from pathlib import Path
 
-from rcp_modules.cascade import CascadeActor
 from rcp_modules.envs import RobosuiteEnv
-from rcp_modules.evaluation import executor, run_episodes
-from rcp_modules.presets import preset
-from rcp_modules.training import PolicySpec
+from rcp_modules.policy.cascade import CascadeActor
+from rcp_modules.policy.presets import preset
+from rcp_modules.train.evaluation import executor, run_episodes
+from rcp_modules.train.trainer import PolicySpec
 
 PAGE = os.sysconf("SC_PAGE_SIZE")
 
@@ -66,8 +66,8 @@ def main() -> int:
     policy = spec.build().eval()
     chunker = CascadeActor(policy)
     if args.backend == "onnx":
-        from rcp_modules.onnx_export import export_onnx
-        from rcp_modules.onnx_policy import OnnxPolicy
+        from rcp_modules.deploy.onnx_export import export_onnx
+        from rcp_modules.deploy.onnx_policy import OnnxPolicy
 
         chunker = OnnxPolicy(export_onnx(policy, Path(tempfile.mkdtemp()) / "soak.onnx", 2))
 

@@ -19,8 +19,8 @@ from rcp_modules.benchmarking import machine
 from rcp_modules.data.buffer import load_windows, make_replay_buffer
 from rcp_modules.data.collect import CollectConfig, collect
 from rcp_modules.keys import ANCHOR_NAME
-from rcp_modules.presets import preset
-from rcp_modules.training import PolicySpec, TrainConfig, Trainer, fit_normalization
+from rcp_modules.policy.presets import preset
+from rcp_modules.train.trainer import PolicySpec, TrainConfig, Trainer, fit_normalization
 
 ROOT = Path(__file__).resolve().parents[1]
 STATE = ["robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object-state"]

@@ -58,8 +58,8 @@ def main(argv: list[str] | None = None) -> int:
     import torch
     from omegaconf import OmegaConf
 
-    from rcp_modules.onnx_export import export_and_check, random_observations
-    from rcp_modules.training import load_policy
+    from rcp_modules.deploy.onnx_export import export_and_check, random_observations
+    from rcp_modules.train.trainer import load_policy
 
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = OmegaConf.create(payload["config"])
         default_out = args.checkpoint.parent / "policy_depth{depth}.onnx"
     else:
-        from rcp_modules.recipe import untrained_spec
+        from rcp_modules.train.recipe import untrained_spec
 
         cfg = recipe_config(args.env, args.preset, args.obs)
         policy = untrained_spec(cfg).build().eval()
@@ -87,13 +87,13 @@ def main(argv: list[str] | None = None) -> int:
         observations = {"random": random_observations(policy, N_OBSERVATIONS, generator)}
         data = args.data
         if data is None and args.checkpoint:
-            from rcp_modules.recipe import demo_file
+            from rcp_modules.train.recipe import demo_file
 
             data = demo_file(cfg)
         if data is not None:
             from rcp_modules.data.buffer import load_observations
             from rcp_modules.keys import ANCHOR_NAME
-            from rcp_modules.recipe import observation_names
+            from rcp_modules.train.recipe import observation_names
 
             if not Path(data).is_file():
                 raise FileNotFoundError(f"{data}: no dataset for --verify (pass --data PATH)")
@@ -134,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def run(argv: list[str] | None = None) -> int:
     """``main`` with bad input reported as one line and exit status 2."""
-    from rcp_modules.checkpoint import CheckpointError
+    from rcp_modules.train.checkpoint import CheckpointError
 
     try:
         return main(argv)

@@ -1,19 +1,19 @@
 """rcp: the Recursive Cascade Policy as TorchRL components."""
 
-from rcp_modules.aggregator import LatentAggregator
-from rcp_modules.cascade import CascadeActor, RecursiveCascadePolicy
-from rcp_modules.decoder import WaypointDecoder
-from rcp_modules.encoders import (
+from rcp_modules.policy.aggregator import LatentAggregator
+from rcp_modules.policy.cascade import CascadeActor, RecursiveCascadePolicy
+from rcp_modules.policy.decoder import WaypointDecoder
+from rcp_modules.policy.encoders import (
     CameraTokenizer,
     ObservationEncoder,
     StateTokenizer,
     WaypointEncoder,
 )
-from rcp_modules.generator import RecursiveGenerator
-from rcp_modules.loss import RCPLoss
-from rcp_modules.normalize import Stats, ZScore, compute_stats
-from rcp_modules.presets import PRESETS, RCPConfig, preset
-from rcp_modules.tree import CascadeTree, split_segments
+from rcp_modules.policy.generator import RecursiveGenerator
+from rcp_modules.policy.loss import RCPLoss
+from rcp_modules.policy.normalize import Stats, ZScore, compute_stats
+from rcp_modules.policy.presets import PRESETS, RCPConfig, preset
+from rcp_modules.policy.tree import CascadeTree, split_segments
 
 __version__ = "0.1.0"
 

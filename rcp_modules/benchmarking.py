@@ -6,7 +6,6 @@ import contextlib
 import os
 import platform
 import time
-from collections import Counter
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
@@ -107,65 +106,3 @@ def sgemm_peak_gflops(n: int = 2048, calls: int = 20) -> float:
         a @ b
         times.append(time.perf_counter() - start)
     return 2 * n**3 / float(np.median(times)) / 1e9
-
-
-def random_feed(session, seed: int = 0) -> dict[str, np.ndarray]:
-    """Batch-1 random inputs for an onnxruntime session: uint8 images, standard-normal floats."""
-    rng = np.random.default_rng(seed)
-    feed = {}
-    for spec in session.get_inputs():
-        shape = [1, *spec.shape[1:]]
-        if spec.type == "tensor(uint8)":
-            feed[spec.name] = rng.integers(0, 256, shape, dtype=np.uint8)
-        else:
-            feed[spec.name] = rng.standard_normal(shape).astype(np.float32)
-    return feed
-
-
-def optimized_node_counts(path: str | os.PathLike, threads: int | None = None) -> Counter:
-    """Nodes per operator type of the graph onnxruntime runs (after its graph optimisations)."""
-    import tempfile
-
-    import onnx
-    import onnxruntime as ort
-
-    from rcp_modules.onnx_policy import session_options
-
-    with tempfile.TemporaryDirectory(prefix="rcp-ort-optimized-") as workdir:
-        options = session_options(threads)
-        options.optimized_model_filepath = str(Path(workdir) / "optimized.onnx")
-        ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
-        graph = onnx.load(options.optimized_model_filepath).graph
-    return Counter(node.op_type for node in graph.node)
-
-
-def onnx_op_profile(path: str | os.PathLike, calls: int = 300, threads: int | None = None):
-    """onnxruntime's profiler over ``calls`` batch-1 runs on random inputs: rows of
-    ``(operator type, nodes per call, share of kernel time)``, largest share first."""
-    import json
-    import shutil
-    import tempfile
-
-    import onnxruntime as ort
-
-    from rcp_modules.onnx_policy import session_options
-
-    options = session_options(threads)
-    options.enable_profiling = True
-    workdir = Path(tempfile.mkdtemp(prefix="rcp-ort-profile-"))
-    options.profile_file_prefix = str(workdir / "profile")
-    try:
-        session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
-        feed = random_feed(session)
-        for _ in range(calls):
-            session.run(None, feed)
-        events = json.loads(Path(session.end_profiling()).read_text())
-    finally:
-        shutil.rmtree(workdir, ignore_errors=True)
-    kernel_us, nodes = Counter(), Counter()
-    for event in events:
-        if event.get("cat") == "Node" and event["name"].endswith("_kernel_time"):
-            kernel_us[event["args"]["op_name"]] += event["dur"]
-            nodes[event["args"]["op_name"]] += 1
-    total = sum(kernel_us.values())
-    return [(op, nodes[op] // calls, us / total) for op, us in kernel_us.most_common()]

@@ -13,7 +13,7 @@ from omegaconf import DictConfig
 
 @hydra.main(config_path="config", config_name="bc_act", version_base=None)
 def main(cfg: DictConfig) -> None:
-    from rcp_modules.recipe import hydra_main
+    from rcp_modules.train.recipe import hydra_main
 
     hydra_main(cfg)
 

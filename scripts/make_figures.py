@@ -19,8 +19,8 @@ from omegaconf import OmegaConf
 from rcp_modules.data.buffer import load_windows
 from rcp_modules.data.robomimic import demo_names
 from rcp_modules.keys import ACTION_CHUNK, ANCHOR_NAME
-from rcp_modules.recipe import demo_file, observation_names, read_metrics, save_training_curve
-from rcp_modules.training import load_policy
+from rcp_modules.train.recipe import demo_file, observation_names, read_metrics, save_training_curve
+from rcp_modules.train.trainer import load_policy
 
 ROOT = Path(__file__).resolve().parents[1]
 DIMENSIONS = {1: "joint 2", 3: "joint 4", 5: "joint 6", 7: "gripper"}

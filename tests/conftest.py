@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from rcp_modules.cascade import CascadeActor, RecursiveCascadePolicy
+from rcp_modules.policy.cascade import CascadeActor, RecursiveCascadePolicy
 from tests.helpers import tiny_policy
 
 

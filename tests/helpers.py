@@ -4,10 +4,10 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from rcp_modules.cascade import RecursiveCascadePolicy
 from rcp_modules.data.robomimic import Episode, RobomimicWriter
 from rcp_modules.keys import ACTION_CHUNK, ACTION_IS_PAD, OBSERVATION, observation_key
-from rcp_modules.presets import preset
+from rcp_modules.policy.cascade import RecursiveCascadePolicy
+from rcp_modules.policy.presets import preset
 
 ACTION_DIM = 8
 OBJECT = observation_key("object-state")

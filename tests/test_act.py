@@ -8,13 +8,13 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from rcp_modules.act import ACTActor, ACTConfig, ACTPolicy, ACTTrainingLoss, act_preset
-from rcp_modules.checkpoint import save_checkpoint
+from rcp_modules.baselines.act import ACTActor, ACTConfig, ACTPolicy, ACTTrainingLoss, act_preset
 from rcp_modules.data.buffer import make_replay_buffer, window_dataset
-from rcp_modules.execution import TemporalEnsembleActor
 from rcp_modules.keys import ACTION_CHUNK, ACTION_IS_PAD, ANCHOR, OBSERVATION
-from rcp_modules.normalize import Stats
-from rcp_modules.training import (
+from rcp_modules.policy.execution import TemporalEnsembleActor
+from rcp_modules.policy.normalize import Stats
+from rcp_modules.train.checkpoint import save_checkpoint
+from rcp_modules.train.trainer import (
     PolicySpec,
     TrainConfig,
     Trainer,

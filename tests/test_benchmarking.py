@@ -1,16 +1,10 @@
 import pytest
 import torch
 
-from rcp_modules.benchmarking import (
-    count_flops,
-    interleaved_median_ms,
-    machine,
-    onnx_op_profile,
-    optimized_node_counts,
-    random_feed,
-)
-from rcp_modules.onnx_export import export_onnx
-from rcp_modules.onnx_policy import OnnxPolicy
+from rcp_modules.benchmarking import count_flops, interleaved_median_ms, machine
+from rcp_modules.deploy.onnx_export import export_onnx
+from rcp_modules.deploy.onnx_policy import OnnxPolicy
+from rcp_modules.deploy.profiling import onnx_op_profile, optimized_node_counts, random_feed
 from tests.helpers import tiny_policy
 
 

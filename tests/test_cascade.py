@@ -3,10 +3,10 @@ import torch
 from tensordict import TensorDict
 from torchrl.modules import MultiStepActorWrapper
 
-from rcp_modules.cascade import CascadeActor
 from rcp_modules.keys import ACTION_CHUNK, ANCHOR
-from rcp_modules.normalize import Stats
-from rcp_modules.tree import split_segments
+from rcp_modules.policy.cascade import CascadeActor
+from rcp_modules.policy.normalize import Stats
+from rcp_modules.policy.tree import split_segments
 from tests.helpers import ACTION_DIM, OBJECT, observation_batch, tiny_policy
 
 

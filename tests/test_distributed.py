@@ -8,7 +8,7 @@ import sys
 import pytest
 import torch
 
-from rcp_modules.checkpoint import load_checkpoint
+from rcp_modules.train.checkpoint import load_checkpoint
 from tests.distributed_job import FixedBatch, dataset, gradients, train
 from tests.test_recipe import ROOT, SHORT_RUN, recipe_command
 

@@ -1,9 +1,9 @@
 import pytest
 import torch
 
-from rcp_modules.encoders import CameraTokenizer, ObservationEncoder, sinusoidal_positions_2d
 from rcp_modules.keys import camera_key, observation_key
-from rcp_modules.normalize import Stats
+from rcp_modules.policy.encoders import CameraTokenizer, ObservationEncoder, sinusoidal_positions_2d
+from rcp_modules.policy.normalize import Stats
 
 FRONT, WRIST = camera_key("agentview"), camera_key("robot0_eye_in_hand")
 JOINTS, OBJECT = observation_key("robot0_joint_pos"), observation_key("object-state")

@@ -3,10 +3,10 @@
 import pytest
 import torch
 
-from rcp_modules.cascade import CascadeActor, RecursiveCascadePolicy
 from rcp_modules.keys import camera_key
-from rcp_modules.presets import RCPConfig, preset
-from rcp_modules.tree import CascadeTree
+from rcp_modules.policy.cascade import CascadeActor, RecursiveCascadePolicy
+from rcp_modules.policy.presets import RCPConfig, preset
+from rcp_modules.policy.tree import CascadeTree
 from tests.helpers import ACTION_DIM, OBJECT, observation_batch
 
 CAMERA = camera_key("agentview")

@@ -5,8 +5,8 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 
-from rcp_modules.execution import TemporalEnsembleActor, chunk_executor, ensemble_weights
 from rcp_modules.keys import ACTION, ACTION_CHUNK
+from rcp_modules.policy.execution import TemporalEnsembleActor, chunk_executor, ensemble_weights
 
 
 class ScriptedChunks(TensorDictModuleBase):
@@ -88,8 +88,8 @@ def test_run_episodes_saves_videos_of_camera_frames(tmp_path):
     from tensordict.nn import TensorDictModule
 
     from rcp_modules.envs import RobosuiteEnv
-    from rcp_modules.evaluation import run_episodes
     from rcp_modules.keys import ANCHOR
+    from rcp_modules.train.evaluation import run_episodes
 
     hold = TensorDictModule(
         lambda anchor: anchor.unsqueeze(-2).expand(4, -1), in_keys=[ANCHOR], out_keys=[ACTION_CHUNK]
@@ -111,8 +111,8 @@ def test_run_episodes_saves_videos_of_camera_frames(tmp_path):
 def test_evaluation_counts_an_unstable_episode_as_failed_and_goes_on(caplog, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # MuJoCo appends its warnings to ./MUJOCO_LOG.TXT
     from rcp_modules.envs import RobosuiteEnv
-    from rcp_modules.evaluation import run_episodes
     from rcp_modules.keys import ANCHOR
+    from rcp_modules.train.evaluation import run_episodes
 
     envs = []
 

@@ -2,8 +2,8 @@
 
 import torch
 
-from rcp_modules.generator import GeneratorBlock
-from rcp_modules.layers import MultiHeadAttention, SelfAttentionBlock
+from rcp_modules.policy.generator import GeneratorBlock
+from rcp_modules.policy.layers import MultiHeadAttention, SelfAttentionBlock
 
 D, HEADS = 32, 4
 

@@ -4,11 +4,11 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from rcp_modules.cascade import CascadeActor, RecursiveCascadePolicy
 from rcp_modules.keys import ACTION_CHUNK, ACTION_IS_PAD, ANCHOR, OBSERVATION, camera_key
-from rcp_modules.loss import RCPLoss
-from rcp_modules.normalize import compute_stats
-from rcp_modules.presets import preset
+from rcp_modules.policy.cascade import CascadeActor, RecursiveCascadePolicy
+from rcp_modules.policy.loss import RCPLoss
+from rcp_modules.policy.normalize import compute_stats
+from rcp_modules.policy.presets import preset
 from tests.helpers import ACTION_DIM, OBJECT, observation_batch, tiny_policy
 
 CAMERA = camera_key("agentview")

@@ -2,7 +2,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from rcp_modules.normalize import MIN_STD, Stats, ZScore, compute_stats, set_stats
+from rcp_modules.policy.normalize import MIN_STD, Stats, ZScore, compute_stats, set_stats
 
 
 def test_stats_over_leading_dims_and_clipped():

@@ -10,20 +10,20 @@ import onnx
 import pytest
 import torch
 
-from rcp_modules.checkpoint import save_checkpoint
 from rcp_modules.data.buffer import load_observations, load_windows
 from rcp_modules.data.collect import main as collect
-from rcp_modules.keys import ACTION, ACTION_CHUNK, ANCHOR_NAME, flat_name
-from rcp_modules.onnx_export import (
+from rcp_modules.deploy.onnx_export import (
     OPSET,
     export_onnx,
     max_abs_error,
     output_timesteps,
     random_observations,
 )
-from rcp_modules.onnx_policy import OnnxPolicy
-from rcp_modules.presets import preset
-from rcp_modules.training import PolicySpec, fit_normalization
+from rcp_modules.deploy.onnx_policy import OnnxPolicy
+from rcp_modules.keys import ACTION, ACTION_CHUNK, ANCHOR_NAME, flat_name
+from rcp_modules.policy.presets import preset
+from rcp_modules.train.checkpoint import save_checkpoint
+from rcp_modules.train.trainer import PolicySpec, fit_normalization
 from tests.helpers import observation_batch, tiny_policy
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -113,7 +113,7 @@ def test_shallower_depth_gives_the_coarse_anchors(state_policy, tmp_path):
     expected = state_policy.action_normalizer.inverse(level0).numpy()
     np.testing.assert_allclose(coarse, expected, atol=TOLERANCE)
     # Coarse anchors are not consecutive actions: the executors refuse them.
-    from rcp_modules.evaluation import chunker_horizon
+    from rcp_modules.train.evaluation import chunker_horizon
 
     with pytest.raises(ValueError, match=r"exported at depth 1 of 3.*export the full depth"):
         chunker_horizon(runtime)
@@ -184,9 +184,9 @@ def test_onnx_actor_drives_the_env_like_the_torch_actor(execution, tmp_path):
     """Same seed, same execution: the onnxruntime rollout takes the PyTorch rollout's actions."""
     from torchrl.envs import InitTracker, TransformedEnv
 
-    from rcp_modules.cascade import CascadeActor
     from rcp_modules.envs import RobosuiteEnv
-    from rcp_modules.evaluation import executor
+    from rcp_modules.policy.cascade import CascadeActor
+    from rcp_modules.train.evaluation import executor
 
     env = TransformedEnv(RobosuiteEnv("Lift", horizon=12), InitTracker())
     policy = PolicySpec.from_data(tiny_config(2), env.fake_tensordict(), STATE, []).build().eval()

@@ -1,8 +1,8 @@
 import pytest
 
-from rcp_modules.cascade import RecursiveCascadePolicy
 from rcp_modules.keys import camera_key
-from rcp_modules.presets import preset
+from rcp_modules.policy.cascade import RecursiveCascadePolicy
+from rcp_modules.policy.presets import preset
 
 # Paper Table A.1: one 224x224 camera and proprioception.
 TABLE_A1 = {

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from rcp_modules.data.buffer import window_dataset
 from rcp_modules.data.robomimic import Episode, RobomimicWriter, read_robomimic
 from rcp_modules.keys import ACTION_CHUNK, ACTION_IS_PAD
-from rcp_modules.tree import CascadeTree, split_segments
+from rcp_modules.policy.tree import CascadeTree, split_segments
 
 trees = st.tuples(st.integers(2, 6), st.integers(1, 5)).filter(lambda kd: kd[0] ** kd[1] <= 4096)
 

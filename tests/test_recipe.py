@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 import torch
 
-from rcp_modules.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from rcp_modules.data.buffer import make_replay_buffer, window_dataset
-from rcp_modules.evaluation import EvalConfig, wilson_interval
-from rcp_modules.presets import preset
-from rcp_modules.training import PolicySpec, TrainConfig, Trainer, fit_normalization
+from rcp_modules.policy.presets import preset
+from rcp_modules.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from rcp_modules.train.evaluation import EvalConfig, wilson_interval
+from rcp_modules.train.trainer import PolicySpec, TrainConfig, Trainer, fit_normalization
 from tests.helpers import episode
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -218,7 +218,7 @@ def test_a_process_killed_while_writing_never_publishes_a_partial_checkpoint(tmp
     path = tmp_path / "c.pt"
     writer = (
         "import sys, torch\n"
-        "from rcp_modules.checkpoint import save_checkpoint\n"
+        "from rcp_modules.train.checkpoint import save_checkpoint\n"
         "big = torch.randn(8_000_000)\n"
         "for i in range(10_000):\n"
         "    save_checkpoint(sys.argv[1], {'step': i, 'weights': big})\n"
@@ -267,7 +267,7 @@ def test_out_of_range_config(make, match):
 
 @pytest.mark.parametrize("backend", ["csv", "wandb"])
 def test_metrics_log_backends_work_offline(tmp_path, monkeypatch, backend):
-    from rcp_modules.recipe import MetricsLog
+    from rcp_modules.train.recipe import MetricsLog
 
     monkeypatch.setenv("WANDB_SILENT", "true")
     metrics = MetricsLog(tmp_path, backend, project="rcp-test", mode="offline")
@@ -294,7 +294,7 @@ def test_a_dying_evaluation_worker_fails_the_run_with_a_clear_message():
     import threading
     import time
 
-    from rcp_modules.evaluation import evaluate_policy
+    from rcp_modules.train.evaluation import evaluate_policy
 
     model = preset("small", embed_dim=32, num_heads=4, num_blocks=1, encoder_layers=1)
     spec = PolicySpec(model=model.to_dict(), action_dim=8, state={"object-state": 10})

@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from rcp_modules.tree import CascadeTree, split_segments
+from rcp_modules.policy.tree import CascadeTree, split_segments
 
 SIZES = [(k, depth) for depth in (1, 2, 3) for k in (2, 3, 4)]
 

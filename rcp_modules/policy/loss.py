@@ -11,8 +11,8 @@ from tensordict.utils import NestedKey
 from torch import Tensor
 from torchrl.objectives import LossModule
 
-from rcp_modules.cascade import CascadeActor, RecursiveCascadePolicy
 from rcp_modules.keys import ACTION_CHUNK, ACTION_IS_PAD
+from rcp_modules.policy.cascade import CascadeActor, RecursiveCascadePolicy
 
 SEGMENT, CASCADE = "segment", "cascade"
 

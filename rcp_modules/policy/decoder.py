@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from torch import Tensor, nn
 
-from rcp_modules.layers import mlp
+from rcp_modules.policy.layers import mlp
 
 
 class WaypointDecoder(nn.Module):

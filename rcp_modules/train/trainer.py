@@ -22,14 +22,14 @@ from torch import nn
 from torchrl.data import TensorDictReplayBuffer
 from tqdm import tqdm
 
-from rcp_modules.act import ACTActor, ACTConfig, ACTPolicy, ACTTrainingLoss
-from rcp_modules.cascade import CascadeActor, RecursiveCascadePolicy
-from rcp_modules.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from rcp_modules.distributed import Distributed
+from rcp_modules.baselines.act import ACTActor, ACTConfig, ACTPolicy, ACTTrainingLoss
 from rcp_modules.keys import ACTION, OBSERVATION, observation_key
-from rcp_modules.loss import RCPLoss
-from rcp_modules.normalize import compute_stats
-from rcp_modules.presets import RCPConfig
+from rcp_modules.policy.cascade import CascadeActor, RecursiveCascadePolicy
+from rcp_modules.policy.loss import RCPLoss
+from rcp_modules.policy.normalize import compute_stats
+from rcp_modules.policy.presets import RCPConfig
+from rcp_modules.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from rcp_modules.train.distributed import Distributed
 
 
 @dataclass
@@ -79,7 +79,7 @@ class PolicySpec:
     """What it takes to rebuild a policy: its kind, architecture, observation shapes, action size.
 
     ``policy`` is ``"rcp"`` (:class:`RecursiveCascadePolicy`, ``model`` an :class:`RCPConfig`)
-    or ``"act"`` (the TorchRL ACT baseline, ``model`` an :class:`~rcp_modules.act.ACTConfig`).
+    or ``"act"`` (the TorchRL ACT baseline, ``model`` an :class:`~rcp_modules.baselines.act.ACTConfig`).
     """
 
     model: dict[str, Any]

@@ -14,16 +14,16 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from rcp_modules.act import ACTConfig, act_preset
+from rcp_modules.baselines.act import ACTConfig, act_preset
 from rcp_modules.data.buffer import load_windows, make_replay_buffer
 from rcp_modules.data.collect import CollectConfig, collect
 from rcp_modules.data.robomimic import demo_names
-from rcp_modules.distributed import Distributed, init_distributed, shutdown_distributed
-from rcp_modules.evaluation import EvalConfig, evaluate_policy, merge_results
+from rcp_modules.deploy.onnx_export import export_and_check, random_observations
 from rcp_modules.keys import ANCHOR_NAME, camera_name
-from rcp_modules.onnx_export import export_and_check, random_observations
-from rcp_modules.presets import RCPConfig, preset
-from rcp_modules.training import POLICIES, PolicySpec, TrainConfig, Trainer, fit_normalization
+from rcp_modules.policy.presets import RCPConfig, preset
+from rcp_modules.train.distributed import Distributed, init_distributed, shutdown_distributed
+from rcp_modules.train.evaluation import EvalConfig, evaluate_policy, merge_results
+from rcp_modules.train.trainer import POLICIES, PolicySpec, TrainConfig, Trainer, fit_normalization
 
 TRAIN_KEYS = {f for f in TrainConfig.__dataclass_fields__}
 EVAL_KEYS = {f for f in EvalConfig.__dataclass_fields__}

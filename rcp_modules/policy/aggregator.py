@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from rcp_modules.layers import MultiHeadAttention
+from rcp_modules.policy.layers import MultiHeadAttention
 
 
 class LatentAggregator(nn.Module):

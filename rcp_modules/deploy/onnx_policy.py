@@ -14,7 +14,7 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 
 from rcp_modules.keys import ACTION_CHUNK, key_name, nested_key
-from rcp_modules.validation import check_batch, check_input, missing_keys_error
+from rcp_modules.policy.validation import check_batch, check_input, missing_keys_error
 
 ONNX_DTYPES = {"tensor(float)": torch.float32, "tensor(uint8)": torch.uint8}
 METADATA_PREFIX = "rcp."
@@ -35,8 +35,8 @@ def session_options(threads: int | None = None):
 class OnnxPolicy(TensorDictModuleBase):
     """Raw observations from a TensorDict to ``"action_chunk"`` ``[..., k**depth, A]``.
 
-    Same keys as :class:`~rcp_modules.cascade.CascadeActor`, so the executors
-    (:class:`~rcp_modules.execution.TemporalEnsembleActor`, ``chunk_executor``) wrap it alike.
+    Same keys as :class:`~rcp_modules.policy.cascade.CascadeActor`, so the executors
+    (:class:`~rcp_modules.policy.execution.TemporalEnsembleActor`, ``chunk_executor``) wrap it alike.
     Inputs of the wrong shape or dtype raise ``ValueError`` naming the key; any leading batch
     shape is flattened into the graph's batch axis and restored on the output.
     """

@@ -10,16 +10,16 @@ from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torch import Tensor, nn
 
-from rcp_modules.aggregator import LatentAggregator
-from rcp_modules.decoder import WaypointDecoder
-from rcp_modules.encoders import ObservationEncoder, WaypointEncoder
-from rcp_modules.generator import RecursiveGenerator
 from rcp_modules.keys import ACTION, ACTION_CHUNK, ANCHOR, key_name
-from rcp_modules.layers import KeyValue
-from rcp_modules.normalize import Stats, ZScore, set_stats
-from rcp_modules.presets import RCPConfig
-from rcp_modules.tree import CascadeTree, split_segments
-from rcp_modules.validation import check_batch, check_input, missing_keys_error
+from rcp_modules.policy.aggregator import LatentAggregator
+from rcp_modules.policy.decoder import WaypointDecoder
+from rcp_modules.policy.encoders import ObservationEncoder, WaypointEncoder
+from rcp_modules.policy.generator import RecursiveGenerator
+from rcp_modules.policy.layers import KeyValue
+from rcp_modules.policy.normalize import Stats, ZScore, set_stats
+from rcp_modules.policy.presets import RCPConfig
+from rcp_modules.policy.tree import CascadeTree, split_segments
+from rcp_modules.policy.validation import check_batch, check_input, missing_keys_error
 
 
 class RecursiveCascadePolicy(nn.Module):

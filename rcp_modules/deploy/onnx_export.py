@@ -23,9 +23,9 @@ import torch
 from torch import Tensor, nn
 
 from rcp_modules.benchmarking import TIMING_PROTOCOL, interleaved_median_ms, machine
-from rcp_modules.cascade import RecursiveCascadePolicy
+from rcp_modules.deploy.onnx_policy import METADATA_PREFIX
 from rcp_modules.keys import ACTION_CHUNK, flat_name
-from rcp_modules.onnx_policy import METADATA_PREFIX
+from rcp_modules.policy.cascade import RecursiveCascadePolicy
 
 OPSET = 23  # the first with the Attention op (MultiHeadAttention exports to one node)
 EXPORTER = "torch.onnx.export(dynamo=True)"
@@ -207,7 +207,7 @@ def export_and_check(
 
     Raises ``ValueError`` when onnxruntime and eager differ by more than ``tolerance``.
     """
-    from rcp_modules.onnx_policy import OnnxPolicy
+    from rcp_modules.deploy.onnx_policy import OnnxPolicy
 
     path = export_onnx(policy, path, depth)
     runtime = OnnxPolicy(path, threads)

@@ -16,9 +16,9 @@ import torchvision
 from tensordict.utils import NestedKey
 from torch import Tensor, nn
 
-from rcp_modules.layers import SelfAttentionBlock, mlp
-from rcp_modules.normalize import ZScore
-from rcp_modules.validation import check_batch, check_input
+from rcp_modules.policy.layers import SelfAttentionBlock, mlp
+from rcp_modules.policy.normalize import ZScore
+from rcp_modules.policy.validation import check_batch, check_input
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)

@@ -21,12 +21,12 @@ from torch import Tensor, nn
 from torchrl.modules.models import ACTModel
 from torchrl.objectives import ACTLoss
 
-from rcp_modules.cascade import ChunkActor
 from rcp_modules.keys import ACTION, ACTION_CHUNK, ACTION_IS_PAD
-from rcp_modules.loss import masked_l1
-from rcp_modules.normalize import Stats, ZScore, set_stats
-from rcp_modules.presets import check_fields, from_preset
-from rcp_modules.validation import check_batch, check_input
+from rcp_modules.policy.cascade import ChunkActor
+from rcp_modules.policy.loss import masked_l1
+from rcp_modules.policy.normalize import Stats, ZScore, set_stats
+from rcp_modules.policy.presets import check_fields, from_preset
+from rcp_modules.policy.validation import check_batch, check_input
 
 FLAT_OBSERVATION = ("act", "observation")
 NORMALIZED_CHUNK = ("act", "action_chunk")

@@ -13,8 +13,8 @@ from tqdm import tqdm
 
 from rcp_modules.data.collect import EVAL_SEED_OFFSET
 from rcp_modules.envs import RobosuiteEnv
-from rcp_modules.execution import TemporalEnsembleActor, chunk_executor
 from rcp_modules.keys import OBSERVATION, SUCCESS, camera_name
+from rcp_modules.policy.execution import TemporalEnsembleActor, chunk_executor
 
 EXECUTIONS = ("ensemble", "open_loop", "receding")
 BACKENDS = ("torch", "onnx")
@@ -169,11 +169,11 @@ def _policy_episodes(
 ) -> tuple:
     def make_actor():
         if config.backend == "onnx":
-            from rcp_modules.onnx_policy import OnnxPolicy
+            from rcp_modules.deploy.onnx_policy import OnnxPolicy
 
             chunker = OnnxPolicy(onnx_path, threads)
         else:
-            from rcp_modules.training import PolicySpec, make_actor
+            from rcp_modules.train.trainer import PolicySpec, make_actor
 
             policy = PolicySpec(**spec).build()
             policy.load_state_dict(state_dict)

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from rcp_modules.layers import FeedForward, KeyValue, MultiHeadAttention
+from rcp_modules.policy.layers import FeedForward, KeyValue, MultiHeadAttention
 
 LEVEL, LATENT, START, END, FIRST_MASK = range(5)
 

@@ -1,0 +1,1 @@
+"""Deployment: ONNX export with parity and latency records, the onnxruntime actor, profiling."""

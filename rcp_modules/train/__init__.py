@@ -1,0 +1,1 @@
+"""Training and evaluation: Trainer, PolicySpec, checkpoints, torchrun, robosuite evaluation, the recipe."""
