@@ -1,0 +1,30 @@
+"""Scripted experts (Panda), one module per task family, acting in the env's own action space.
+
+An expert plans end-effector waypoints from the simulator's object poses (privileged state)
+and turns each step's Cartesian motion into absolute joint targets by damped least squares on
+the arm Jacobian, so its demos are recorded directly in the ``joint_position`` action space.
+Each episode draws its own approach height, speed, grasp depth and noise from ``rng``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rcp_modules.data.experts.base import ScriptedExpert
+from rcp_modules.data.experts.lift import LiftExpert
+from rcp_modules.data.experts.pick_place import PickPlaceCanExpert
+from rcp_modules.data.experts.stack import StackExpert
+
+EXPERTS: dict[str, type[ScriptedExpert]] = {
+    "Lift": LiftExpert,
+    "Stack": StackExpert,
+    "PickPlaceCan": PickPlaceCanExpert,
+}
+
+
+def make_expert(env, rng: np.random.Generator) -> ScriptedExpert:
+    if env.task not in EXPERTS:
+        raise ValueError(
+            f"no scripted expert for task {env.task!r}; experts exist for {sorted(EXPERTS)}"
+        )
+    return EXPERTS[env.task](env, rng)

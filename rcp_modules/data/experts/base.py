@@ -1,0 +1,104 @@
+"""What every scripted expert shares: waypoints, followed by differential inverse kinematics."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from robosuite.utils.control_utils import orientation_error
+
+OPEN, CLOSE = -1.0, 1.0
+
+
+def yaw_matrix(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def square_yaw(body_mat: np.ndarray) -> float:
+    """The object's yaw folded into [-pi/4, pi/4] (a square face is graspable every 90 degrees)."""
+    yaw = np.arctan2(body_mat[1, 0], body_mat[0, 0])
+    return (yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4
+
+
+@dataclass
+class Waypoint:
+    """Move the grip site to ``position(env)`` (re-read each step) with the gripper at ``gripper``."""
+
+    position: Callable[[], np.ndarray]
+    gripper: float
+    tolerance: float = 0.01
+    hold: int = 0  # steps to stay once reached (e.g. while the gripper closes)
+    max_steps: int = 120
+
+
+class ScriptedExpert:
+    """Base expert: follows a list of waypoints with differential inverse kinematics."""
+
+    def __init__(self, env, rng: np.random.Generator) -> None:
+        if env.action_space_name != "joint_position":
+            raise ValueError(
+                f"scripted experts act in 'joint_position', the env uses {env.action_space_name!r}"
+            )
+        self.env = env
+        self.sim = env.robosuite_env.sim
+        self.rng = rng
+        self.controller = env.robosuite_env.robots[0].part_controllers["right"]
+        self.speed = rng.uniform(0.008, 0.016)  # metres per step
+        self.noise = rng.uniform(0.0, 0.002)  # metres, on each step's Cartesian target
+        self.controller.update(force=True)
+        self.down = self.controller.ref_ori_mat.copy()
+        self.yaw = 0.0
+        self.plan: list[Waypoint] = []
+        self._index = 0
+        self._held = 0
+        self._steps = 0
+
+    def reset(self) -> None:
+        self.controller.update(force=True)
+        self.down = self.controller.ref_ori_mat.copy()
+        self.plan = self.make_plan()
+        self._index, self._held, self._steps = 0, 0, 0
+
+    def make_plan(self) -> list[Waypoint]:
+        raise NotImplementedError
+
+    def body_pos(self, body_id: int) -> np.ndarray:
+        return np.array(self.sim.data.body_xpos[body_id])
+
+    def body_mat(self, body_id: int) -> np.ndarray:
+        return np.array(self.sim.data.body_xmat[body_id]).reshape(3, 3)
+
+    @property
+    def done(self) -> bool:
+        return self._index >= len(self.plan)
+
+    def act(self) -> np.ndarray:
+        """The next action: absolute joint targets + gripper command."""
+        wp = self.plan[min(self._index, len(self.plan) - 1)]
+        self.controller.update(force=True)
+        target = wp.position()
+        error = target - self.controller.ref_pos
+        if np.linalg.norm(error) < wp.tolerance or self._steps >= wp.max_steps:
+            if self._held >= wp.hold:
+                self._index += 1
+                self._held, self._steps = 0, 0
+            else:
+                self._held += 1
+        self._steps += 1
+        step = error * min(1.0, self.speed / max(np.linalg.norm(error), 1e-9))
+        step = step + self.rng.normal(0.0, self.noise, 3)
+        return np.concatenate(
+            [self.joint_targets(step, yaw_matrix(self.yaw) @ self.down), [wp.gripper]]
+        )
+
+    def joint_targets(
+        self, dpos: np.ndarray, target_mat: np.ndarray, damping: float = 0.05
+    ) -> np.ndarray:
+        ctrl = self.controller
+        dori = np.clip(orientation_error(target_mat, ctrl.ref_ori_mat), -0.1, 0.1)
+        jac = ctrl.J_full  # [6, n_joints]
+        twist = np.concatenate([dpos, dori])
+        dq = jac.T @ np.linalg.solve(jac @ jac.T + damping**2 * np.eye(6), twist)
+        return ctrl.joint_pos + dq
