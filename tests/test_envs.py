@@ -43,6 +43,21 @@ def test_joint_position_anchor_is_the_robot_state(lift):
     assert out[ANCHOR][7] == 1.0  # the last gripper command
 
 
+def test_the_anchor_gripper_entry_is_the_command_sign_as_in_the_demos(lift):
+    """Temporal ensembling executes averaged gripper commands; the demos' anchors are -1 or 1.
+
+    The env must give the same two values for any executed command, as the gripper acts on
+    the sign, or the root's start token sees values no training window had."""
+    td = lift.reset()
+    joints = td[ANCHOR][:7]
+    entries = []
+    for command in (0.3, 0.0, -0.05, 1.0, 0.0):
+        td["action"] = torch.cat([joints, torch.tensor([command])])
+        td = lift.step(td)["next"]
+        entries.append(td[ANCHOR][7].item())
+    assert entries == [1.0, 1.0, -1.0, 1.0, 1.0]
+
+
 def test_osc_delta_action_space():
     env = RobosuiteEnv("Lift", action_space="osc_delta", seed=0)
     check_env_specs(env)

@@ -42,7 +42,8 @@ def test_selected_keys_and_derived_anchor(tmp_path):
     )
     assert sorted(ep.obs) == ["anchor", "robot0_joint_pos"]
     np.testing.assert_array_equal(ep.obs["anchor"][:, :7], ep.obs["robot0_joint_pos"])
-    np.testing.assert_array_equal(ep.obs["anchor"][:, 7], np.r_[-1.0, ep.actions[:-1, 7]])
+    # the gripper state, as the env gives it: the sign of the previous command (they are fractional here)
+    np.testing.assert_array_equal(ep.obs["anchor"][:, 7], np.r_[-1.0, np.sign(ep.actions[:-1, 7])])
     (osc,) = read_robomimic(path, obs_keys=["anchor"], action_space_name="osc_delta")
     np.testing.assert_array_equal(osc.obs["anchor"][:, :6], 0.0)
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from rcp_modules.envs.action_spaces import GRIPPER_OPEN, action_space
+from rcp_modules.envs.action_spaces import GRIPPER_OPEN, action_space, gripper_state
 from rcp_modules.keys import ANCHOR_NAME, IMAGE_SUFFIX
 
 
@@ -181,8 +181,8 @@ def read_robomimic(
         obs_keys: observation keys to load (``obs/<key>``); ``None`` loads them all.
         split: ``"train"`` or ``"valid"`` to read only that mask; ``None`` reads every demo.
         action_space_name: when the file has no ``obs/anchor``, derive it for this action space
-            (``joint_position``: joint positions + last gripper command; ``osc_delta``: zeros +
-            last gripper command). Without it, files lacking the anchor are read without one.
+            (``joint_position``: joint positions + the gripper state; ``osc_delta``: zeros +
+            the gripper state, see ``gripper_state``). Without it, files lacking the anchor are read without one.
         with_states: also load ``states`` (MuJoCo states, for replay).
 
     Raises:
@@ -291,9 +291,12 @@ def _checked(path, demo, key, value, n, keep_precision: bool = False) -> np.ndar
 
 
 def derive_anchor(path, demo, obs_group, actions: np.ndarray, action_space_name: str) -> np.ndarray:
-    """The anchor of a file that does not store one: the robot state + the previous gripper command."""
+    """The anchor of a file that does not store one: the robot state + the gripper state that
+    the previous commands left (:func:`gripper_state`, as the env computes it)."""
     space = action_space(action_space_name)
-    previous_gripper = np.concatenate([[GRIPPER_OPEN], actions[:-1, -1]])
+    previous_gripper = [GRIPPER_OPEN]
+    for command in actions[:-1, -1]:
+        previous_gripper.append(gripper_state(command, previous_gripper[-1]))
     if action_space_name == "joint_position":
         if "robot0_joint_pos" not in obs_group:
             raise _fail(

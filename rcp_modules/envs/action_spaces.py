@@ -4,7 +4,7 @@
   a stiff joint-position controller (kp 1000). Anchor: the current joint positions + the last
   gripper command.
 - ``osc_delta``: robosuite's native OSC_POSE controller, 6-D end-effector deltas + gripper.
-  The current pose is the zero delta, so the anchor is zeros + the last gripper command.
+  The current pose is the zero delta, so the anchor is zeros + the gripper state.
 
 The gripper command is -1 (open) .. 1 (closed); before the first step it is -1 (robosuite
 resets the gripper open).
@@ -20,6 +20,17 @@ import numpy as np
 
 GRIPPER_OPEN = -1.0
 JOINT_KP = 1000
+
+
+def gripper_state(command: float, previous: float = GRIPPER_OPEN) -> float:
+    """The anchor's gripper entry after a step that sent ``command``: its sign, -1 or 1.
+
+    robosuite's grippers move by ``sign(command)`` each step, so the sign is all of a command
+    the gripper acts on. Demos command exactly -1 or 1, while temporal ensembling executes
+    averages such as 0.3: taking the sign gives the anchor the same values in training and at
+    evaluation. A zero command moves nothing and keeps ``previous``.
+    """
+    return float(np.sign(command)) or previous
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from rcp_modules.envs.action_spaces import GRIPPER_OPEN, action_space
+from rcp_modules.envs.action_spaces import GRIPPER_OPEN, action_space, gripper_state
 from rcp_modules.keys import ACTION, ANCHOR, IMAGE_SUFFIX, OBSERVATION, SUCCESS
 
 logger = logging.getLogger(__name__)
@@ -31,7 +31,7 @@ UNSTABLE = (
 )
 """MuJoCo's warnings for NaN/Inf/huge state; it then resets the simulation state by itself."""
 
-TASK_HORIZONS = {"Lift": 300, "Stack": 400, "PickPlaceCan": 500}
+TASK_HORIZONS = {"Lift": 300, "Stack": 400, "PickPlaceCan": 500, "NutAssemblySquare": 500}
 
 
 def default_horizon(task: str) -> int:
@@ -204,7 +204,7 @@ class RobosuiteEnv(EnvBase):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get(ACTION).detach().cpu().numpy().astype(np.float64)
         raw, reward, _, _ = self._env.step(action)
-        self._gripper_command = float(np.clip(action[-1], -1.0, 1.0))
+        self._gripper_command = gripper_state(action[-1], self._gripper_command)
         self._steps += 1
         count = self._instability_count()
         unstable, self._instabilities = count > self._instabilities, count
