@@ -8,7 +8,14 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from rcp_modules.baselines.act import ACTActor, ACTConfig, ACTPolicy, ACTTrainingLoss, act_preset
+from rcp_modules.baselines.act import (
+    ACTActor,
+    ACTConfig,
+    ACTPolicy,
+    ACTTrainingLoss,
+    act_preset,
+    padding_masked_act_objective,
+)
 from rcp_modules.data.buffer import make_replay_buffer, window_dataset
 from rcp_modules.keys import ACTION_CHUNK, ACTION_IS_PAD, ANCHOR, OBSERVATION
 from rcp_modules.policy.execution import TemporalEnsembleActor
@@ -130,6 +137,45 @@ def test_validation_leaves_padded_steps_out_and_checks_the_chunk():
     assert loss.validate(batch)["l1_chunk"] > 100
     with pytest.raises(ValueError, match=r"'action_chunk': expected shape \[B, 8, 8\]"):
         loss(observation_batch(4, horizon=16))
+
+
+def losses_with_and_without_the_mask(batch) -> tuple[TensorDict, TensorDict]:
+    """ACTTrainingLoss with ``mask_padding`` on and off, same weights, same latent noise."""
+    torch.manual_seed(0)
+    masked = tiny_act(TINY_ACT)
+    unmasked = tiny_act(ACTConfig(**{**TINY_ACT.to_dict(), "mask_padding": False}))
+    unmasked.load_state_dict(masked.state_dict())
+    masked.train(), unmasked.train()
+    out = []
+    for policy in (masked, unmasked):
+        torch.manual_seed(1)
+        out.append(ACTTrainingLoss(policy)(batch))
+    return out[0], out[1]
+
+
+def test_the_masked_objective_is_torchrls_act_loss_when_nothing_is_padded():
+    masked, act_loss = losses_with_and_without_the_mask(observation_batch(16, horizon=8))
+    for key in ("loss_act", "l1_reconstruction", "kl"):
+        torch.testing.assert_close(masked[key], act_loss[key])
+
+
+def test_with_the_mask_padded_steps_leave_the_l1_term():
+    batch = observation_batch(16, horizon=8)
+    batch[ACTION_IS_PAD][:, 5:] = True
+    masked, act_loss = losses_with_and_without_the_mask(batch)
+    assert masked["l1_reconstruction"] < act_loss["l1_reconstruction"]
+    torch.testing.assert_close(masked["kl"], act_loss["kl"])
+
+    prediction = torch.randn(4, 8, 3, requires_grad=True)
+    target, valid = torch.randn(4, 8, 3), torch.arange(8).expand(4, 8) < 5
+    mu, log_var = torch.zeros(4, 2), torch.zeros(4, 2)
+    loss, l1, kl = padding_masked_act_objective(prediction, mu, log_var, target, valid, 10.0)
+    loss.backward()
+    assert (prediction.grad[:, 5:] == 0).all() and (prediction.grad[:, :5] != 0).all()
+    # as the original ACT: the masked error is averaged over every element, padded ones included
+    expected = (prediction - target).abs()[:, :5].sum() / prediction.numel()
+    torch.testing.assert_close(l1, expected)
+    torch.testing.assert_close(kl, torch.tensor(0.0))
 
 
 def test_spec_round_trip_and_checkpoint_loading(tmp_path):

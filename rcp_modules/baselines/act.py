@@ -5,6 +5,11 @@ low-dimensional observation (the anchor included) and concatenates them in ``in_
 actions are z-scored with the training split's statistics, as for RCP. At inference the CVAE
 latent is the prior mean (``z = 0``). Camera observations are not supported here: the recipe's
 comparison is on state observations.
+
+Padding: the original ACT and LeRobot leave padded steps (windows that run past an episode's
+end) out of the L1 term; TorchRL's ``ACTLoss`` does not. With ``ACTConfig.mask_padding`` (the
+default) :class:`ACTTrainingLoss` computes ACT's objective with that mask itself; without it,
+it runs ``ACTLoss`` unchanged.
 """
 
 from __future__ import annotations
@@ -47,6 +52,7 @@ class ACTConfig:
     latent_dim: int = 32
     dropout: float = 0.1
     kl_weight: float = 10.0
+    mask_padding: bool = True  # leave padded steps out of the L1 term, as the original ACT
 
     def __post_init__(self) -> None:
         check_fields(
@@ -178,14 +184,29 @@ class ACTActor(ChunkActor):
         return self.module
 
 
-class ACTTrainingLoss(nn.Module):
-    """TorchRL's :class:`~torchrl.objectives.ACTLoss` on z-scored data.
+def padding_masked_act_objective(
+    prediction: Tensor, mu: Tensor, log_var: Tensor, target: Tensor, valid: Tensor, kl_weight: float
+) -> tuple[Tensor, Tensor, Tensor]:
+    """ACT's objective with padded steps out of the L1 term: ``(loss, l1, kl)``.
 
-    Reads the policy's observation keys and ``"action_chunk"`` (env units) from a replay-buffer
-    batch, writes the flat z-scored observation and chunk under ``("act", ...)`` and runs
-    ``ACTLoss`` (L1 reconstruction + ``kl_weight`` x KL). Returns ``"loss_act"`` (the objective)
-    and the detached ``"l1_reconstruction"`` and ``"kl"``, following RCPLoss's naming: ``loss_*``
-    entries are summed into the training objective.
+    As the original ACT and LeRobot: the L1 error is zeroed at padded steps and averaged over
+    every element ``[B, H, A]``; the KL to the standard normal is summed over latent dimensions
+    and averaged over the batch, as in TorchRL's ``ACTLoss``.
+    """
+    error = (prediction - target).abs() * valid.unsqueeze(-1).to(prediction.dtype)  # [B, H, A]
+    l1 = error.mean()
+    kl = (-0.5 * (1.0 + log_var - mu.pow(2) - log_var.exp())).sum(-1).mean()
+    return l1 + kl_weight * kl, l1, kl
+
+
+class ACTTrainingLoss(nn.Module):
+    """ACT's training objective on z-scored data: TorchRL's :class:`~torchrl.objectives.ACTLoss`,
+    or with ``config.mask_padding`` the same objective with padded steps left out of the L1 term.
+
+    Reads the policy's observation keys, ``"action_chunk"`` (env units) and ``"action_is_pad"``
+    from a replay-buffer batch, z-scores them and returns ``"loss_act"`` (L1 reconstruction +
+    ``kl_weight`` x KL, the objective) and the detached ``"l1_reconstruction"`` and ``"kl"``,
+    following RCPLoss's naming: ``loss_*`` entries are summed into the training objective.
     """
 
     def __init__(self, policy: ACTPolicy) -> None:
@@ -218,7 +239,15 @@ class ACTTrainingLoss(nn.Module):
         return observation, policy.action_normalizer(chunk), valid  # [B, O], [B, H, A], [B, H]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
-        observation, chunk, _ = self._normalized(tensordict)
+        observation, chunk, valid = self._normalized(tensordict)
+        if self.policy.config.mask_padding:
+            prediction, mu, log_var = self.policy.model(observation, chunk)
+            loss, l1, kl = padding_masked_act_objective(
+                prediction, mu, log_var, chunk, valid, self.policy.config.kl_weight
+            )
+            return TensorDict(
+                {"loss_act": loss, "l1_reconstruction": l1.detach(), "kl": kl.detach()}
+            )
         td = TensorDict(
             {FLAT_OBSERVATION: observation, NORMALIZED_CHUNK: chunk}, batch_size=chunk.shape[:1]
         )
