@@ -29,6 +29,9 @@ from rcp_modules.envs.robosuite_env import default_horizon
 from rcp_modules.keys import ACTION, OBSERVATION
 
 EVAL_SEED_OFFSET = 1_000_000
+"""The first evaluation seed of reported results; demo seeds stay below it."""
+TUNING_SEED_OFFSET = 2_000_000
+"""The first evaluation seed for choosing hyperparameters, kept apart from the reported seeds."""
 
 
 @dataclass

@@ -1,0 +1,64 @@
+"""Success of RCP and ACT: tasks x policies x training seeds, each cell the recipe's own command.
+
+Run from the repository root (hours on the 2-core machine; it resumes where it stopped):
+
+    nohup python benchmarks/success.py > outputs/success.log 2>&1 &
+    python benchmarks/success.py --tasks Lift --seeds 0 --dry-run     # the commands only
+    python benchmarks/success.py --eval-seeds tuning --name tuning_lr1e-4 train.lr=1e-4
+
+Writes docs/results/<name>.{json,md,png} after every cell and keeps each cell's run directory
+and log under outputs/<name>/. ``--eval-seeds report`` (default) evaluates on the seeds from
+1,000,000, ``tuning`` on those from 2,000,000: choose hyperparameters on the tuning seeds.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from rcp_modules.data.collect import EVAL_SEED_OFFSET, TUNING_SEED_OFFSET
+from rcp_modules.train.grid import POLICIES, SEEDS, TASKS, Grid, cells
+
+ROOT = Path(__file__).resolve().parents[1]
+SEED_OFFSETS = {"report": EVAL_SEED_OFFSET, "tuning": TUNING_SEED_OFFSET}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("overrides", nargs="*", help="hydra overrides given to every cell")
+    parser.add_argument("--tasks", nargs="+", default=list(TASKS))
+    parser.add_argument("--policies", nargs="+", default=list(POLICIES), choices=POLICIES)
+    parser.add_argument("--seeds", nargs="+", type=int, default=list(SEEDS))
+    parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--eval-seeds", choices=sorted(SEED_OFFSETS), default="report")
+    parser.add_argument("--name", default=None, help="default: success (report) or tuning")
+    parser.add_argument(
+        "--out", type=Path, default=Path("outputs"), help="run directories: OUT/NAME/"
+    )
+    parser.add_argument(
+        "--docs", type=Path, default=ROOT / "docs" / "results", help="DOCS/NAME.json, .md, .png"
+    )
+    parser.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
+    args = parser.parse_args()
+    name = args.name or ("success" if args.eval_seeds == "report" else "tuning")
+    grid = Grid(
+        ROOT,
+        args.out / name,
+        args.docs / f"{name}.json",
+        episodes=args.episodes,
+        seed_offset=SEED_OFFSETS[args.eval_seeds],
+        overrides=args.overrides,
+        title=f"RCP vs ACT ({name})",
+    )
+    todo = cells(args.tasks, args.policies, args.seeds)
+    if args.dry_run:
+        for cell in todo:
+            state = "finished" if grid.finished(cell) else "to run"
+            print(f"{cell.name} ({state}): {grid.command(cell)}")
+        return
+    summary = grid.run(todo)
+    print(f"wrote {grid.summary_path} (.md, .png): {len(summary['cells'])} cells")
+
+
+if __name__ == "__main__":
+    main()

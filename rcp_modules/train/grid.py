@@ -1,0 +1,402 @@
+"""Success grids: tasks x policies x training seeds, each cell one run of the recipe's own command.
+
+A cell runs ``python recipes/bc_<policy>.py env=<task> seed=<seed> ...`` in its own run
+directory, with its log beside it. A cell with a ``results.json`` from the same command is
+reused; one stopped during training resumes from its ``checkpoint.pt``; the summary (JSON,
+markdown, figure) is rewritten after every cell, so a crash loses no finished cell. The
+summary keeps every cell's record, so a grid also resumes from it where the run directories
+are gone (a fresh clone with the committed ``docs/results/<name>.json``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shlex
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from rcp_modules.benchmarking import machine, markdown_table
+from rcp_modules.data.collect import EVAL_SEED_OFFSET
+from rcp_modules.train.evaluation import wilson_interval
+
+TASKS = ("Lift", "Stack", "PickPlaceCan", "Square")
+POLICIES = ("rcp", "act")
+SEEDS = (0, 1, 2)
+RECORD_KEYS = (
+    "success_rate",
+    "n_episodes",
+    "mean_episode_length",
+    "train_steps",
+    "train_wall_s",
+    "eval_wall_s",
+    "env",
+    "policy",
+    "model",
+)
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One run of the grid: a task (``env=`` config name), a policy and a training seed."""
+
+    task: str
+    policy: str
+    seed: int
+
+    @property
+    def name(self) -> str:
+        return f"{self.task}_{self.policy}_seed{self.seed}"
+
+    def command(
+        self, run_dir: Path | str, episodes: int, seed_offset: int, overrides=()
+    ) -> list[str]:
+        """The recipe's command line for this cell (without the interpreter)."""
+        return [
+            f"recipes/bc_{self.policy}.py",
+            f"env={self.task}",
+            f"seed={self.seed}",
+            f"eval.episodes={episodes}",
+            f"eval.seed_offset={seed_offset}",
+            "progress=false",
+            f"hydra.run.dir={run_dir}",
+            *overrides,
+        ]
+
+
+def cells(
+    tasks: Sequence[str] = TASKS, policies: Sequence[str] = POLICIES, seeds: Sequence[int] = SEEDS
+) -> list[Cell]:
+    """Every cell, seed-major: all tasks and policies of seed 0 first, so partial grids pair up."""
+    unknown = sorted(set(policies) - set(POLICIES))
+    if unknown:
+        raise ValueError(f"unknown policies {unknown}; expected some of {list(POLICIES)}")
+    return [Cell(t, p, s) for s in seeds for t in tasks for p in policies]
+
+
+def run_subprocess(argv: list[str], log: Path, cwd: Path) -> int:
+    """Run ``python argv`` in ``cwd``, appending its output to ``log``; the exit status."""
+    with open(log, "a") as f:
+        f.write(f"\n$ python {shlex.join(argv)}\n")
+        f.flush()
+        return subprocess.run(
+            [sys.executable, *argv], cwd=cwd, stdout=f, stderr=subprocess.STDOUT, check=False
+        ).returncode
+
+
+def write_atomic(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def cell_record(
+    cell: Cell, run: dict[str, str], run_dir: str, results: dict[str, Any]
+) -> dict[str, Any]:
+    """What the summary keeps of a finished cell: enough to reuse it and to pair its episodes."""
+    return {
+        "name": cell.name,
+        "task": cell.task,
+        "policy": cell.policy,
+        "seed": cell.seed,
+        "command": run["command"],
+        "machine": run["machine"],
+        "run_dir": run_dir,
+        **{k: results[k] for k in RECORD_KEYS if k in results},
+        "eval_seeds": results["episodes"]["seeds"],
+        "success": [bool(s) for s in results["episodes"]["success"]],
+    }
+
+
+class Grid:
+    """Runs cells in order under ``out_dir`` (relative to ``root``), reusing finished ones.
+
+    ``runner(argv, log, cwd) -> exit status`` runs one recipe command (a subprocess by default).
+    """
+
+    def __init__(
+        self,
+        root: Path,
+        out_dir: Path,
+        summary_path: Path,
+        episodes: int = 50,
+        seed_offset: int = EVAL_SEED_OFFSET,
+        overrides: Sequence[str] = (),
+        runner: Callable[[list[str], Path, Path], int] = run_subprocess,
+        title: str = "Success grid",
+    ) -> None:
+        self.root, self.out_dir, self.summary_path = Path(root), Path(out_dir), Path(summary_path)
+        self.episodes, self.seed_offset = episodes, seed_offset
+        self.overrides, self.runner, self.title = list(overrides), runner, title
+        self.records: dict[str, dict[str, Any]] = {}
+        if self.summary_path.is_file():
+            saved = json.loads(self.summary_path.read_text())
+            self.records = {r["name"]: r for r in saved.get("cells", [])}
+
+    def run_dir(self, cell: Cell) -> Path:
+        return self.out_dir / cell.name
+
+    def command(self, cell: Cell) -> str:
+        argv = cell.command(self.run_dir(cell), self.episodes, self.seed_offset, self.overrides)
+        return "python " + shlex.join(argv)
+
+    def finished(self, cell: Cell) -> dict[str, Any] | None:
+        """The cell's record if it ran to the end with this command; raises on another command."""
+        command = self.command(cell)
+        results = self.root / self.run_dir(cell) / "results.json"
+        marker = self.root / self.run_dir(cell) / "cell.json"
+        run = json.loads(marker.read_text()) if marker.is_file() else None
+        if run is not None and run["command"] != command:
+            raise ValueError(
+                f"{self.run_dir(cell)} holds a run of another command:\n  {run['command']}\n"
+                f"not\n  {command}\nchoose another output directory (--out) or remove that one"
+            )
+        if results.is_file() and run is not None:
+            return cell_record(cell, run, str(self.run_dir(cell)), json.loads(results.read_text()))
+        saved = self.records.get(cell.name)
+        if saved is not None and saved["command"] == command:
+            return saved
+        return None
+
+    def run_cell(self, cell: Cell) -> dict[str, Any]:
+        run_dir = self.root / self.run_dir(cell)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        run = {"command": self.command(cell), "machine": machine()}
+        write_atomic(run_dir / "cell.json", json.dumps(run, indent=2) + "\n")
+        argv = cell.command(self.run_dir(cell), self.episodes, self.seed_offset, self.overrides)
+        if (run_dir / "checkpoint.pt").is_file():
+            argv.append(f"resume={self.run_dir(cell) / 'checkpoint.pt'}")
+        log = run_dir / "cell.log"
+        status = self.runner(argv, log, self.root)
+        if status != 0 or not (run_dir / "results.json").is_file():
+            raise RuntimeError(
+                f"cell {cell.name} failed (exit status {status}); its log: {log}\n"
+                f"rerun the grid to resume it from its last checkpoint"
+            )
+        return self.finished(cell)
+
+    def run(self, grid: Sequence[Cell], log: Callable[[str], None] = print) -> dict[str, Any]:
+        """Every cell of ``grid``: reused or run, the summary rewritten after each one."""
+        for index, cell in enumerate(grid, 1):
+            record = self.finished(cell)
+            verb = "reused"
+            if record is None:
+                log(
+                    f"[{index}/{len(grid)}] {cell.name}: running (log: {self.run_dir(cell)}/cell.log)"
+                )
+                start = time.perf_counter()
+                record = self.run_cell(cell)
+                verb = f"ran in {time.perf_counter() - start:.0f} s"
+            self.records[cell.name] = record
+            self.write_summary()
+            wins = sum(record["success"])
+            log(
+                f"[{index}/{len(grid)}] {cell.name}: {wins}/{len(record['success'])} "
+                f"({record['success_rate']:.0%}), train {record['train_wall_s']:.0f} s, {verb}"
+            )
+        return self.summary()
+
+    def summary(self) -> dict[str, Any]:
+        records = sorted(self.records.values(), key=lambda r: (r["task"], r["policy"], r["seed"]))
+        return {
+            "title": self.title,
+            "machine": machine(),
+            "episodes_per_cell": self.episodes,
+            "eval_seed_offset": self.seed_offset,
+            "overrides": self.overrides,
+            "groups": summarize(records),
+            "paired": paired_differences(records),
+            "cells": records,
+        }
+
+    def write_summary(self) -> None:
+        summary = self.summary()
+        write_atomic(self.summary_path, json.dumps(summary, indent=2) + "\n")
+        write_atomic(self.summary_path.with_suffix(".md"), summary_markdown(summary))
+        save_success_figure(summary, self.summary_path.with_suffix(".png"))
+
+
+def summarize(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per task and policy: the mean success over seeds, each seed's, a pooled Wilson interval."""
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for record in records:
+        groups.setdefault((record["task"], record["policy"]), []).append(record)
+    out = []
+    for (task, policy), group in sorted(groups.items()):
+        wins = sum(sum(r["success"]) for r in group)
+        episodes = sum(len(r["success"]) for r in group)
+        low, high = wilson_interval(wins, episodes)
+        out.append(
+            {
+                "task": task,
+                "policy": policy,
+                "seeds": [r["seed"] for r in group],
+                "per_seed": [r["success_rate"] for r in group],
+                "mean_success": sum(r["success_rate"] for r in group) / len(group),
+                "successes": wins,
+                "episodes": episodes,
+                "ci95_low": low,
+                "ci95_high": high,
+                "mean_train_wall_s": sum(r["train_wall_s"] for r in group) / len(group),
+            }
+        )
+    return out
+
+
+def paired_differences(
+    records: Sequence[dict[str, Any]], policy: str = "rcp", baseline: str = "act"
+) -> list[dict[str, Any]]:
+    """Per task: ``policy`` minus ``baseline`` on the same evaluation seeds of the same training seed.
+
+    Each pair is one evaluation episode of both policies (same training seed, same env seed):
+    the mean difference of success with a normal-approximation 95% interval, and the
+    discordant pairs (episodes only one of the two solved).
+    """
+    by_key = {(r["task"], r["policy"], r["seed"]): r for r in records}
+    out = []
+    for task in sorted({r["task"] for r in records}):
+        diffs, seeds = [], []
+        for seed in sorted({r["seed"] for r in records if r["task"] == task}):
+            a, b = by_key.get((task, policy, seed)), by_key.get((task, baseline, seed))
+            if a is None or b is None:
+                continue
+            paired = dict(zip(b["eval_seeds"], b["success"], strict=True))
+            common = [
+                (s, ok) for s, ok in zip(a["eval_seeds"], a["success"], strict=True) if s in paired
+            ]
+            diffs += [int(ok) - int(paired[s]) for s, ok in common]
+            seeds.append(seed)
+        if not diffs:
+            continue
+        n = len(diffs)
+        mean = sum(diffs) / n
+        sd = math.sqrt(sum((d - mean) ** 2 for d in diffs) / (n - 1)) if n > 1 else 0.0
+        half = 1.96 * sd / math.sqrt(n)
+        out.append(
+            {
+                "task": task,
+                "policy": policy,
+                "baseline": baseline,
+                "training_seeds": seeds,
+                "pairs": n,
+                "mean_difference": mean,
+                "ci95_low": mean - half,
+                "ci95_high": mean + half,
+                f"{policy}_only": diffs.count(1),
+                f"{baseline}_only": diffs.count(-1),
+            }
+        )
+    return out
+
+
+def summary_markdown(summary: dict[str, Any]) -> str:
+    """The grid as markdown: success per task and policy, paired differences, every command."""
+    rows = [
+        [
+            g["task"],
+            g["policy"],
+            f"{g['mean_success']:.0%}",
+            ", ".join(f"{v:.0%}" for v in g["per_seed"])
+            + f" (seeds {', '.join(map(str, g['seeds']))})",
+            f"{g['successes']}/{g['episodes']}",
+            f"[{g['ci95_low']:.2f}, {g['ci95_high']:.2f}]",
+            f"{g['mean_train_wall_s']:.0f}",
+        ]
+        for g in summary["groups"]
+    ]
+    table = markdown_table(
+        [
+            "task",
+            "policy",
+            "mean success",
+            "per training seed",
+            "pooled",
+            "95% Wilson CI",
+            "mean train s",
+        ],
+        rows,
+    )
+    paired = markdown_table(
+        [
+            "task",
+            "training seeds",
+            "pairs",
+            "RCP - ACT",
+            "95% CI",
+            "only RCP solved",
+            "only ACT solved",
+        ],
+        [
+            [
+                p["task"],
+                ", ".join(map(str, p["training_seeds"])),
+                p["pairs"],
+                f"{p['mean_difference']:+.1%}",
+                f"[{p['ci95_low']:+.2f}, {p['ci95_high']:+.2f}]",
+                p[f"{p['policy']}_only"],
+                p[f"{p['baseline']}_only"],
+            ]
+            for p in summary["paired"]
+        ],
+    )
+    commands = "\n".join(f"- `{r['command']}`" for r in summary["cells"])
+    first = summary["eval_seed_offset"]
+    return (
+        f"# {summary['title']}\n\n"
+        f"Machine: {summary['machine']}. {summary['episodes_per_cell']} evaluation episodes per cell "
+        f"on the seeds from {first:,}; every cell is one run of the recipe's command below "
+        f"(`python benchmarks/success.py` reruns the missing ones).\n\n"
+        f"{table}\n\n"
+        "Paired differences: the same evaluation seeds of the same training seed, one pair per "
+        "episode; the interval is the normal approximation over the pairs.\n\n"
+        f"{paired}\n\n"
+        f"Commands:\n\n{commands}\n"
+    )
+
+
+def save_success_figure(summary: dict[str, Any], path: Path) -> None:
+    """Success per task and policy: pooled rate, Wilson interval and each training seed's value."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = summary["groups"]
+    if not groups:
+        return
+    tasks = sorted({g["task"] for g in groups}, key=lambda t: TASKS.index(t) if t in TASKS else 99)
+    policies = [p for p in POLICIES if any(g["policy"] == p for g in groups)]
+    width = 0.8 / len(policies)
+    fig, ax = plt.subplots(figsize=(1.8 * len(tasks) + 2, 3.6))
+    for j, policy in enumerate(policies):
+        for i, task in enumerate(tasks):
+            g = next((g for g in groups if g["task"] == task and g["policy"] == policy), None)
+            if g is None:
+                continue
+            x = i + (j - (len(policies) - 1) / 2) * width
+            rate = g["successes"] / g["episodes"]
+            ax.bar(x, rate, width * 0.9, color=f"C{j}", label=policy.upper() if i == 0 else None)
+            ax.errorbar(
+                x, rate, [[rate - g["ci95_low"]], [g["ci95_high"] - rate]], color="k", capsize=3
+            )
+            ax.scatter([x] * len(g["per_seed"]), g["per_seed"], color="k", s=10, zorder=3)
+    ax.set_xticks(range(len(tasks)), tasks)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("success (pooled over seeds)")
+    ax.set_title(
+        f"{summary['title']}: {summary['episodes_per_cell']} episodes per seed; dots: seeds"
+    )
+    ax.legend(loc="lower left")
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

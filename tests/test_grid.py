@@ -1,0 +1,167 @@
+"""The success grid: cells run the recipe's command, finished cells are reused, a crash loses none."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from rcp_modules.train.grid import Cell, Grid, cells, paired_differences, summarize
+from tests.test_recipe import ROOT, SHORT_RUN, TINY
+
+
+def record(task, policy, seed, success, first=1_000_000, train_s=10.0):
+    return {
+        "name": f"{task}_{policy}_seed{seed}",
+        "task": task,
+        "policy": policy,
+        "seed": seed,
+        "success_rate": sum(success) / len(success),
+        "train_wall_s": train_s,
+        "eval_seeds": list(range(first, first + len(success))),
+        "success": success,
+        "command": "python ...",
+    }
+
+
+class FakeRecipe:
+    """Stands in for the recipe: writes results.json (and a checkpoint) into the cell's run dir."""
+
+    def __init__(self, root: Path, fail: set[str] = frozenset()) -> None:
+        self.root, self.fail, self.calls = root, set(fail), []
+
+    def __call__(self, argv, log, cwd):
+        self.calls.append(argv)
+        run_dir = (
+            Path(cwd) / next(a for a in argv if a.startswith("hydra.run.dir=")).split("=", 1)[1]
+        )
+        (run_dir / "checkpoint.pt").write_bytes(b"")
+        if run_dir.name in self.fail:
+            return 1
+        seed = int(next(a for a in argv if a.startswith("seed=")).split("=")[1])
+        success = [True, seed % 2 == 0, "rcp" in argv[0]]
+        results = {
+            "success_rate": sum(success) / 3,
+            "n_episodes": 3,
+            "train_wall_s": 5.0,
+            "eval_wall_s": 1.0,
+            "episodes": {"seeds": [7, 8, 9], "success": success, "length": [1, 2, 3]},
+        }
+        (run_dir / "results.json").write_text(json.dumps(results))
+        return 0
+
+
+def make_grid(tmp_path, runner, **kwargs):
+    return Grid(
+        tmp_path, Path("runs"), tmp_path / "docs" / "grid.json", episodes=3, runner=runner, **kwargs
+    )
+
+
+def test_cells_are_seed_major_and_policies_checked():
+    grid = cells(["Lift", "Stack"], ["rcp", "act"], [0, 1])
+    assert [c.name for c in grid[:4]] == [
+        "Lift_rcp_seed0",
+        "Lift_act_seed0",
+        "Stack_rcp_seed0",
+        "Stack_act_seed0",
+    ]
+    with pytest.raises(ValueError, match=r"unknown policies \['bc'\]"):
+        cells(["Lift"], ["bc"], [0])
+
+
+def test_a_cell_runs_the_recipes_own_command():
+    argv = Cell("Square", "act", 2).command(
+        "outputs/g/Square_act_seed2", 50, 2_000_000, ["train.lr=1e-4"]
+    )
+    assert argv == [
+        "recipes/bc_act.py",
+        "env=Square",
+        "seed=2",
+        "eval.episodes=50",
+        "eval.seed_offset=2000000",
+        "progress=false",
+        "hydra.run.dir=outputs/g/Square_act_seed2",
+        "train.lr=1e-4",
+    ]
+
+
+def test_summary_pools_seeds_and_pairs_episodes_on_the_same_seeds():
+    records = [
+        record("Lift", "rcp", 0, [True, True, False, True]),
+        record("Lift", "rcp", 1, [True, True, True, True]),
+        record("Lift", "act", 0, [True, False, False, True]),
+        record("Lift", "act", 1, [False, True, True, True]),
+    ]
+    (act, rcp) = summarize(records)
+    assert (rcp["policy"], rcp["per_seed"], rcp["mean_success"]) == ("rcp", [0.75, 1.0], 0.875)
+    assert (rcp["successes"], rcp["episodes"]) == (7, 8)
+    assert rcp["ci95_low"] < 7 / 8 < rcp["ci95_high"]
+    assert act["mean_train_wall_s"] == 10.0
+    (pair,) = paired_differences(records)
+    # differences per episode: seed 0: 0, +1, 0, 0; seed 1: +1, 0, 0, 0
+    assert (pair["pairs"], pair["rcp_only"], pair["act_only"]) == (8, 2, 0)
+    assert pair["mean_difference"] == pytest.approx(0.25)
+    assert pair["ci95_low"] < 0.25 < pair["ci95_high"]
+    unpaired = [record("Lift", "rcp", 0, [True]), record("Lift", "act", 0, [True], first=5)]
+    assert paired_differences(unpaired) == []
+
+
+def test_finished_cells_are_reused_and_a_failed_cell_resumes(tmp_path):
+    grid_cells = cells(["Lift"], ["rcp", "act"], [0, 1])
+    crashing = FakeRecipe(tmp_path, fail={"Lift_act_seed0"})
+    with pytest.raises(RuntimeError, match=r"cell Lift_act_seed0 failed \(exit status 1\)"):
+        make_grid(tmp_path, crashing).run(grid_cells, log=lambda _: None)
+    saved = json.loads((tmp_path / "docs" / "grid.json").read_text())
+    assert [c["name"] for c in saved["cells"]] == ["Lift_rcp_seed0"]  # the finished cell is kept
+
+    recipe, lines = FakeRecipe(tmp_path), []
+    summary = make_grid(tmp_path, recipe).run(grid_cells, log=lines.append)
+    assert [argv[6] for argv in recipe.calls] == [
+        "hydra.run.dir=runs/Lift_act_seed0",
+        "hydra.run.dir=runs/Lift_rcp_seed1",
+        "hydra.run.dir=runs/Lift_act_seed1",
+    ]
+    assert recipe.calls[0][-1] == "resume=runs/Lift_act_seed0/checkpoint.pt"
+    assert "[1/4] Lift_rcp_seed0: 3/3 (100%), train 5 s, reused" in lines
+    assert len(summary["cells"]) == 4 and {g["policy"] for g in summary["groups"]} == {"rcp", "act"}
+    markdown = (tmp_path / "docs" / "grid.md").read_text()
+    assert "python recipes/bc_act.py env=Lift seed=1" in markdown and "| Lift | rcp |" in markdown
+    assert (tmp_path / "docs" / "grid.png").stat().st_size > 0
+
+    # A fresh clone: no run directories, only the committed summary.
+    for path in sorted((tmp_path / "runs").rglob("*"), reverse=True):
+        path.rmdir() if path.is_dir() else path.unlink()
+    idle = FakeRecipe(tmp_path)
+    make_grid(tmp_path, idle).run(grid_cells, log=lambda _: None)
+    assert idle.calls == []
+    # Other overrides make other commands: those cells run again.
+    make_grid(tmp_path, idle, overrides=["train.lr=1e-4"]).run(grid_cells[:1], log=lambda _: None)
+    assert idle.calls[0][-1] == "train.lr=1e-4"
+
+
+def test_a_run_directory_of_another_command_is_refused(tmp_path):
+    make_grid(tmp_path, FakeRecipe(tmp_path)).run(cells(["Lift"], ["rcp"], [0]), log=lambda _: None)
+    (tmp_path / "docs" / "grid.json").unlink()
+    other = make_grid(tmp_path, FakeRecipe(tmp_path), overrides=["train.steps=10"])
+    with pytest.raises(ValueError, match="holds a run of another command"):
+        other.run(cells(["Lift"], ["rcp"], [0]), log=lambda _: None)
+
+
+def test_the_grid_command_runs_a_real_cell_and_reuses_it(tmp_path):
+    command = [
+        sys.executable,
+        str(ROOT / "benchmarks" / "success.py"),
+        "--tasks", "Lift", "--policies", "rcp", "--seeds", "0", "--episodes", "2",
+        "--name", "tiny", "--out", str(tmp_path / "runs"), "--docs", str(tmp_path / "docs"),
+        f"data.cache_dir={tmp_path / 'demos'}", "eval.horizon=30", *TINY, *SHORT_RUN,
+    ]  # fmt: skip
+    done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-3000:]
+    assert "[1/1] Lift_rcp_seed0: running" in done.stdout
+    summary = json.loads((tmp_path / "docs" / "tiny.json").read_text())
+    (cell,) = summary["cells"]
+    assert cell["eval_seeds"] == [1_000_000, 1_000_001] and cell["train_steps"] == 4
+    assert (tmp_path / "runs" / "tiny" / "Lift_rcp_seed0" / "cell.log").is_file()
+    again = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert again.returncode == 0 and "reused" in again.stdout
