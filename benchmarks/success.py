@@ -38,6 +38,9 @@ def main() -> None:
     parser.add_argument(
         "--docs", type=Path, default=ROOT / "docs" / "results", help="DOCS/NAME.json, .md, .png"
     )
+    parser.add_argument(
+        "--threads", type=int, default=None, help="torch threads per cell (OMP_NUM_THREADS)"
+    )
     parser.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
     args = parser.parse_args()
     name = args.name or ("success" if args.eval_seeds == "report" else "tuning")
@@ -49,6 +52,7 @@ def main() -> None:
         seed_offset=SEED_OFFSETS[args.eval_seeds],
         overrides=args.overrides,
         title=f"RCP vs ACT ({name})",
+        threads=args.threads,
     )
     todo = cells(args.tasks, args.policies, args.seeds)
     if args.dry_run:
@@ -56,7 +60,7 @@ def main() -> None:
             state = "finished" if grid.finished(cell) else "to run"
             print(f"{cell.name} ({state}): {grid.command(cell)}")
         return
-    summary = grid.run(todo)
+    summary = grid.run(todo, log=lambda line: print(line, flush=True))
     print(f"wrote {grid.summary_path} (.md, .png): {len(summary['cells'])} cells")
 
 

@@ -31,8 +31,9 @@ class FakeRecipe:
     def __init__(self, root: Path, fail: set[str] = frozenset()) -> None:
         self.root, self.fail, self.calls = root, set(fail), []
 
-    def __call__(self, argv, log, cwd):
+    def __call__(self, argv, log, cwd, threads):
         self.calls.append(argv)
+        self.threads = threads
         run_dir = (
             Path(cwd) / next(a for a in argv if a.startswith("hydra.run.dir=")).split("=", 1)[1]
         )

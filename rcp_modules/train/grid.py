@@ -81,13 +81,20 @@ def cells(
     return [Cell(t, p, s) for s in seeds for t in tasks for p in policies]
 
 
-def run_subprocess(argv: list[str], log: Path, cwd: Path) -> int:
-    """Run ``python argv`` in ``cwd``, appending its output to ``log``; the exit status."""
+def run_subprocess(argv: list[str], log: Path, cwd: Path, threads: int | None = None) -> int:
+    """Run ``python argv`` in ``cwd`` (torch on ``threads`` threads, if given), appending its
+    output to ``log``; the exit status."""
+    env = dict(os.environ, **({"OMP_NUM_THREADS": str(threads)} if threads else {}))
     with open(log, "a") as f:
         f.write(f"\n$ python {shlex.join(argv)}\n")
         f.flush()
         return subprocess.run(
-            [sys.executable, *argv], cwd=cwd, stdout=f, stderr=subprocess.STDOUT, check=False
+            [sys.executable, *argv],
+            cwd=cwd,
+            env=env,
+            stdout=f,
+            stderr=subprocess.STDOUT,
+            check=False,
         ).returncode
 
 
@@ -110,6 +117,7 @@ def cell_record(
         "seed": cell.seed,
         "command": run["command"],
         "machine": run["machine"],
+        "threads": run.get("threads"),
         "run_dir": run_dir,
         **{k: results[k] for k in RECORD_KEYS if k in results},
         "eval_seeds": results["episodes"]["seeds"],
@@ -120,7 +128,9 @@ def cell_record(
 class Grid:
     """Runs cells in order under ``out_dir`` (relative to ``root``), reusing finished ones.
 
-    ``runner(argv, log, cwd) -> exit status`` runs one recipe command (a subprocess by default).
+    ``runner(argv, log, cwd, threads) -> exit status`` runs one recipe command (a subprocess
+    by default); ``threads`` (``OMP_NUM_THREADS``) caps each cell's torch threads, so that a
+    grid can leave cores to other work: it is recorded with each cell, as its machine.
     """
 
     def __init__(
@@ -131,9 +141,11 @@ class Grid:
         episodes: int = 50,
         seed_offset: int = EVAL_SEED_OFFSET,
         overrides: Sequence[str] = (),
-        runner: Callable[[list[str], Path, Path], int] = run_subprocess,
+        runner: Callable[[list[str], Path, Path, int | None], int] = run_subprocess,
         title: str = "Success grid",
+        threads: int | None = None,
     ) -> None:
+        self.threads = threads
         self.root, self.out_dir, self.summary_path = Path(root), Path(out_dir), Path(summary_path)
         self.episodes, self.seed_offset = episodes, seed_offset
         self.overrides, self.runner, self.title = list(overrides), runner, title
@@ -170,13 +182,13 @@ class Grid:
     def run_cell(self, cell: Cell) -> dict[str, Any]:
         run_dir = self.root / self.run_dir(cell)
         run_dir.mkdir(parents=True, exist_ok=True)
-        run = {"command": self.command(cell), "machine": machine()}
+        run = {"command": self.command(cell), "machine": machine(), "threads": self.threads}
         write_atomic(run_dir / "cell.json", json.dumps(run, indent=2) + "\n")
         argv = cell.command(self.run_dir(cell), self.episodes, self.seed_offset, self.overrides)
         if (run_dir / "checkpoint.pt").is_file():
             argv.append(f"resume={self.run_dir(cell) / 'checkpoint.pt'}")
         log = run_dir / "cell.log"
-        status = self.runner(argv, log, self.root)
+        status = self.runner(argv, log, self.root, self.threads)
         if status != 0 or not (run_dir / "results.json").is_file():
             raise RuntimeError(
                 f"cell {cell.name} failed (exit status {status}); its log: {log}\n"
@@ -209,7 +221,7 @@ class Grid:
         records = sorted(self.records.values(), key=lambda r: (r["task"], r["policy"], r["seed"]))
         return {
             "title": self.title,
-            "machine": machine(),
+            "machines": sorted({r.get("machine", "unknown") for r in records}),
             "episodes_per_cell": self.episodes,
             "eval_seed_offset": self.seed_offset,
             "overrides": self.overrides,
@@ -348,11 +360,15 @@ def summary_markdown(summary: dict[str, Any]) -> str:
             for p in summary["paired"]
         ],
     )
-    commands = "\n".join(f"- `{r['command']}`" for r in summary["cells"])
+    commands = "\n".join(
+        f"- `{r['command']}` ({r.get('threads') or 'all'} torch threads, train {r['train_wall_s']:.0f} s)"
+        for r in summary["cells"]
+    )
+    machines = "; ".join(summary["machines"]) or "none yet"
     first = summary["eval_seed_offset"]
     return (
         f"# {summary['title']}\n\n"
-        f"Machine: {summary['machine']}. {summary['episodes_per_cell']} evaluation episodes per cell "
+        f"Machines: {machines}. {summary['episodes_per_cell']} evaluation episodes per cell "
         f"on the seeds from {first:,}; every cell is one run of the recipe's command below "
         f"(`python benchmarks/success.py` reruns the missing ones).\n\n"
         f"{table}\n\n"
