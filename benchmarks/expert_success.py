@@ -1,8 +1,10 @@
 """Success of the scripted experts, and of replaying their recorded actions (issue: data).
 
-Run: python benchmarks/expert_success.py [--episodes 100] [--tasks Lift Stack PickPlaceCan]
-For each task: seeded episodes ``0..N-1`` with the expert, then each successful demo's actions
-replayed open loop from its recorded initial MuJoCo state. Prints a markdown table.
+Run: python benchmarks/expert_success.py [--episodes 100]
+     [--tasks Lift Stack PickPlaceCan NutAssemblySquare]
+For each task (default: every task with a scripted expert): seeded episodes ``0..N-1`` with the
+expert, then each successful demo's actions replayed open loop from its recorded initial MuJoCo
+state. Prints a markdown table.
 """
 
 from __future__ import annotations
@@ -14,12 +16,13 @@ import numpy as np
 from tqdm import tqdm
 
 from rcp_modules.data.collect import CollectConfig, make_env, record_episode, replay_episode
+from rcp_modules.data.experts import EXPERTS
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=100)
-    parser.add_argument("--tasks", nargs="+", default=["Lift", "Stack", "PickPlaceCan"])
+    parser.add_argument("--tasks", nargs="+", default=list(EXPERTS))
     args = parser.parse_args()
     rows = []
     for task in args.tasks:

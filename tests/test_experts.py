@@ -1,11 +1,20 @@
 import numpy as np
 import pytest
+import torch
 
-from rcp_modules.data.collect import CollectConfig, main, make_env, record_episode, replay_episode
+from rcp_modules.data.collect import (
+    CollectConfig,
+    main,
+    make_env,
+    record_episode,
+    replay_episode,
+    restore_state,
+)
 from rcp_modules.data.robomimic import read_robomimic
+from rcp_modules.keys import ACTION
 
 
-@pytest.mark.parametrize("task", ["Lift", "Stack", "PickPlaceCan"])
+@pytest.mark.parametrize("task", ["Lift", "Stack", "PickPlaceCan", "NutAssemblySquare"])
 def test_expert_succeeds_and_its_demos_replay(task):
     env = make_env(CollectConfig(env=task, n=1))
     seeds = [11, 12, 13]
@@ -20,6 +29,19 @@ def test_expert_succeeds_and_its_demos_replay(task):
         assert replay_episode(env, ep.states, ep.actions), (
             f"{task}: replaying recorded actions failed"
         )
+    env.close()
+
+
+def test_replay_from_a_restored_state_repeats_the_recorded_states():
+    env = make_env(CollectConfig(env="Lift", n=1))
+    ep = record_episode(env, 11)
+    env.set_seed(12)  # another initial robot pose for the controllers to have cached
+    td = env.reset()
+    restore_state(env, ep.states[0])
+    for t, action in enumerate(ep.actions[:-1]):
+        td[ACTION] = torch.as_tensor(action)
+        td = env.step(td)["next"]
+        np.testing.assert_array_equal(env.get_state(), ep.states[t + 1], err_msg=f"step {t}")
     env.close()
 
 

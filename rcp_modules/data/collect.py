@@ -105,12 +105,25 @@ def record_episode(env: RobosuiteEnv, seed: int) -> Episode | None:
     )
 
 
+def restore_state(env: RobosuiteEnv, state: np.ndarray) -> None:
+    """Set a flattened MuJoCo state, and the robot controllers' view of it.
+
+    robosuite's controllers cache the joint positions, velocities and mass matrix they last read
+    and refresh them only after they have run once: without the refresh, the first simulation
+    substep after a state is set would be driven from the state of the previous reset.
+    """
+    sim = env.robosuite_env.sim
+    sim.set_state_from_flattened(state)
+    sim.forward()
+    for robot in env.robosuite_env.robots:
+        for controller in robot.composite_controller.part_controllers.values():
+            controller.update(force=True)
+
+
 def replay_episode(env: RobosuiteEnv, states: np.ndarray, actions: np.ndarray) -> bool:
     """Execute recorded actions open loop from the recorded initial MuJoCo state; did it succeed?"""
     td = env.reset()
-    sim = env.robosuite_env.sim
-    sim.set_state_from_flattened(states[0])
-    sim.forward()
+    restore_state(env, states[0])
     for action in actions:
         td[ACTION] = torch.as_tensor(action)
         td = env.step(td)["next"]

@@ -361,7 +361,7 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         ],
     )
     commands = "\n".join(
-        f"- `{r['command']}` ({r.get('threads') or 'all'} torch threads, train {r['train_wall_s']:.0f} s)"
+        f"- `{r['command']}` (torch threads: {r.get('threads') or 'all'}; train {r['train_wall_s']:.0f} s)"
         for r in summary["cells"]
     )
     machines = "; ".join(summary["machines"]) or "none yet"

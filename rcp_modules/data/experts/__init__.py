@@ -12,6 +12,7 @@ import numpy as np
 
 from rcp_modules.data.experts.base import ScriptedExpert
 from rcp_modules.data.experts.lift import LiftExpert
+from rcp_modules.data.experts.nut_assembly import SquareNutExpert
 from rcp_modules.data.experts.pick_place import PickPlaceCanExpert
 from rcp_modules.data.experts.stack import StackExpert
 
@@ -19,6 +20,7 @@ EXPERTS: dict[str, type[ScriptedExpert]] = {
     "Lift": LiftExpert,
     "Stack": StackExpert,
     "PickPlaceCan": PickPlaceCanExpert,
+    "NutAssemblySquare": SquareNutExpert,
 }
 
 

@@ -1,0 +1,6 @@
+name: NutAssemblySquare
+robot: Panda
+action_space: joint_position
+horizon: 500
+proprio_keys: [robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos]  # the anchor joins as the proprio token
+object_keys: [object-state]
