@@ -26,9 +26,9 @@ from typing import Any
 from rcp_modules.benchmarking import machine, markdown_table
 from rcp_modules.data.collect import EVAL_SEED_OFFSET
 from rcp_modules.train.evaluation import wilson_interval
+from rcp_modules.train.trainer import POLICIES
 
 TASKS = ("Lift", "Stack", "PickPlaceCan", "Square")
-POLICIES = ("rcp", "act")
 SEEDS = (0, 1, 2)
 RECORD_KEYS = (
     "success_rate",
@@ -38,7 +38,6 @@ RECORD_KEYS = (
     "train_wall_s",
     "eval_wall_s",
     "env",
-    "policy",
     "model",
 )
 
