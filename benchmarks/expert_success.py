@@ -1,10 +1,13 @@
 """Success of the scripted experts, and of replaying their recorded actions (issue: data).
 
 Run: python benchmarks/expert_success.py [--episodes 100]
-     [--tasks Lift Stack PickPlaceCan NutAssemblySquare]
+     [--tasks Lift Stack PickPlaceCan NutAssemblySquare] [--action-space joint_position|osc_delta]
 For each task (default: every task with a scripted expert): seeded episodes ``0..N-1`` with the
-expert, then each successful demo's actions replayed open loop from its recorded initial MuJoCo
-state. Prints a markdown table.
+expert, then each successful demo's actions replayed open loop twice: from its recorded initial
+MuJoCo state in our env (``replay``), and by robomimic's playback procedure (``robomimic
+playback``: the env rebuilt from the file's ``env_args`` alone, reset to the demo's
+``model_file`` and first state, as robomimic's ``playback_dataset.py`` does). Prints a markdown
+table.
 """
 
 from __future__ import annotations
@@ -15,18 +18,29 @@ import time
 import numpy as np
 from tqdm import tqdm
 
-from rcp_modules.data.collect import CollectConfig, make_env, record_episode, replay_episode
+from rcp_modules.data.collect import (
+    CollectConfig,
+    env_args,
+    make_env,
+    record_episode,
+    replay_episode,
+)
 from rcp_modules.data.experts import EXPERTS
+from rcp_modules.data.playback import make_env_from_metadata, play_back
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--tasks", nargs="+", default=list(EXPERTS))
+    parser.add_argument(
+        "--action-space", default="joint_position", choices=["joint_position", "osc_delta"]
+    )
     args = parser.parse_args()
     rows = []
     for task in args.tasks:
-        env = make_env(CollectConfig(env=task, n=1))
+        config = CollectConfig(env=task, n=1, action_space=args.action_space)
+        env = make_env(config)
         start = time.perf_counter()
         demos = [
             record_episode(env, seed) for seed in tqdm(range(args.episodes), desc=f"{task} expert")
@@ -35,14 +49,23 @@ def main() -> None:
         replayed = sum(
             replay_episode(env, d.states, d.actions) for d in tqdm(kept, desc=f"{task} replay")
         )
+        playback_env = make_env_from_metadata(env_args(config))
+        played = sum(
+            play_back(playback_env, d.model_file, d.states, d.actions)
+            for d in tqdm(kept, desc=f"{task} robomimic playback")
+        )
+        playback_env.close()
         lengths = [len(d) for d in kept]
         rows.append(
-            f"| {task} | {len(kept)}/{args.episodes} | {replayed}/{len(kept)} | {np.mean(lengths):.1f} | "
-            f"{time.perf_counter() - start:.0f} |"
+            f"| {task} | {args.action_space} | {len(kept)}/{args.episodes} | {replayed}/{len(kept)} | "
+            f"{played}/{len(kept)} | {np.mean(lengths):.1f} | {time.perf_counter() - start:.0f} |"
         )
         env.close()
-    print("| task | expert success | replay success | mean demo length | wall s |")
-    print("|---|---|---|---|---|")
+    print(
+        "| task | action space | expert success | replay success | robomimic playback "
+        "| mean demo length | wall s |"
+    )
+    print("|---|---|---|---|---|---|---|")
     print("\n".join(rows))
 
 

@@ -7,6 +7,7 @@ from rcp_modules.data.robomimic import (
     RobomimicWriter,
     demo_names,
     read_env_args,
+    read_masks,
     read_robomimic,
 )
 from tests.helpers import episode, write
@@ -84,8 +85,8 @@ def corrupt(path, edit):
             r"demo 'demo_0', key 'actions': NaN or inf at step 4",
         ),
         (
-            lambda f: f["data/demo_1/obs/object-state"].__setitem__((0, 0), np.nan),
-            r"demo 'demo_1', key 'obs/object-state': contains NaN",
+            lambda f: f["data/demo_1/obs/object"].__setitem__((0, 0), np.nan),
+            r"demo 'demo_1', key 'obs/object': contains NaN",
         ),
         (
             lambda f: (
@@ -96,10 +97,10 @@ def corrupt(path, edit):
         ),
         (
             lambda f: (
-                f.__delitem__("data/demo_1/obs/object-state"),
-                f.create_dataset("data/demo_1/obs/object-state", data=np.zeros((3, 10), "f4")),
+                f.__delitem__("data/demo_1/obs/object"),
+                f.create_dataset("data/demo_1/obs/object", data=np.zeros((3, 10), "f4")),
             ),
-            r"demo 'demo_1', key 'obs/object-state': has 3 steps, 'actions' has 6",
+            r"demo 'demo_1', key 'obs/object': has 3 steps, 'actions' has 6",
         ),
         (
             lambda f: f["data/demo_0"].attrs.__setitem__("num_samples", 9),
@@ -115,10 +116,10 @@ def corrupt(path, edit):
         ),
         (
             lambda f: (
-                f.__delitem__("data/demo_0/obs/object-state"),
-                f.create_dataset("data/demo_0/obs/object-state", data=np.full((5, 10), b"x")),
+                f.__delitem__("data/demo_0/obs/object"),
+                f.create_dataset("data/demo_0/obs/object", data=np.full((5, 10), b"x")),
             ),
-            r"demo 'demo_0', key 'obs/object-state': expected a numeric array, got dtype \|S1",
+            r"demo 'demo_0', key 'obs/object': expected a numeric array, got dtype \|S1",
         ),
         (
             lambda f: (
@@ -142,7 +143,7 @@ def test_missing_observation_key_lists_available(tmp_path):
     path = write(tmp_path / "demos.hdf5", [episode(3, image=False)])
     with pytest.raises(
         DatasetError,
-        match=r"key 'obs/cube_pos': missing observation; the demo has \['object-state', 'robot0_joint_pos'\]",
+        match=r"key 'obs/cube_pos': missing observation; the demo has \['object', 'robot0_joint_pos'\]",
     ):
         read_robomimic(path, obs_keys=["cube_pos"])
 
@@ -158,3 +159,23 @@ def test_cannot_write_empty_episode(tmp_path):
         pytest.raises(ValueError, match="empty"),
     ):
         writer.add(episode(0, image=False))
+
+
+def test_writer_keeps_given_demo_names_and_masks(tmp_path):
+    masks = {"train": ["demo_10"], "valid": ["demo_9"], "20_percent": ["demo_9"]}
+    path = tmp_path / "named.hdf5"
+    with RobomimicWriter(path, {}, masks=masks) as writer:
+        writer.add(episode(), "demo_10")
+        writer.add(episode(), "demo_9")
+        with pytest.raises(ValueError, match="demo 'demo_9' is written already"):
+            writer.add(episode(), "demo_9")
+    assert read_masks(path) == masks
+    assert demo_names(path) == ["demo_9", "demo_10"]
+    bad = tmp_path / "bad.hdf5"
+    unwritten = r"masks name demos that were not written: \['demo_3'\]"
+    with (
+        pytest.raises(ValueError, match=unwritten),
+        RobomimicWriter(bad, {}, masks={"train": ["demo_3"]}) as writer,
+    ):
+        writer.add(episode())
+    assert not list(tmp_path.glob("bad*"))

@@ -2,6 +2,7 @@
 
     python -m rcp_modules.data.collect env=Lift n=100 out=demos/lift.hdf5 [cameras=[agentview]]
         [image_size=84] [seed=0] [workers=1] [horizon=null] [max_attempts=null]
+        [action_space=joint_position|osc_delta]
 
 Only successful episodes are kept; attempts continue (seeds ``seed, seed+1, ...``) until ``n``
 are recorded or ``max_attempts`` (default ``2*n + 10``) is spent. Demo seeds start at ``seed``;
@@ -22,6 +23,7 @@ import torch
 from omegaconf import OmegaConf
 from tqdm import tqdm
 
+from rcp_modules.data.env_meta import ANCHORS, make_env_args
 from rcp_modules.data.experts import EXPERTS, make_expert
 from rcp_modules.data.robomimic import Episode, RobomimicWriter
 from rcp_modules.envs import RobosuiteEnv
@@ -40,6 +42,7 @@ class CollectConfig:
     n: int = 100
     out: str = "demos/lift.hdf5"
     robot: str = "Panda"
+    action_space: str = "joint_position"
     cameras: list[str] = field(default_factory=list)
     image_size: int = 84
     seed: int = 0
@@ -53,6 +56,10 @@ class CollectConfig:
         if self.env not in EXPERTS:
             raise ValueError(
                 f"no scripted expert for env={self.env!r}; choose one of {sorted(EXPERTS)}"
+            )
+        if self.action_space not in ANCHORS:
+            raise ValueError(
+                f"action_space={self.action_space!r}; expected one of {sorted(ANCHORS)}"
             )
         if self.n < 1:
             raise ValueError(f"n must be >= 1, got {self.n}")
@@ -68,6 +75,7 @@ def make_env(config: CollectConfig) -> RobosuiteEnv:
     return RobosuiteEnv(
         config.env,
         robot=config.robot,
+        action_space=config.action_space,
         cameras=config.cameras,
         image_size=config.image_size,
         horizon=config.horizon or default_horizon(config.env),
@@ -162,18 +170,23 @@ def _attempts(config: CollectConfig) -> Iterator[tuple[int, Episode | None]]:
 
 
 def env_args(config: CollectConfig) -> dict:
+    """robomimic's ``env_args``: ``robosuite.make``'s arguments of the env the demos ran in."""
+    return make_env_args(
+        config.env,
+        config.robot,
+        config.action_space,
+        config.cameras,
+        config.image_size,
+        config.horizon or default_horizon(config.env),
+    )
+
+
+def file_meta(config: CollectConfig) -> dict:
+    """The project's metadata of a demo file (``data.attrs["rcp"]``)."""
     return {
-        "env_name": config.env,
-        "type": 1,
-        "env_kwargs": {
-            "robots": [config.robot],
-            "action_space": "joint_position",
-            "cameras": list(config.cameras),
-            "image_size": config.image_size,
-            "horizon": config.horizon or default_horizon(config.env),
-            "control_freq": 20,
-        },
         "collect": asdict(config),
+        "action_space": config.action_space,
+        "anchor": ANCHORS[config.action_space],
     }
 
 
@@ -182,7 +195,7 @@ def collect(config: CollectConfig) -> Path:
     out = Path(config.out)
     bar = tqdm(total=config.n, desc=f"{config.env} demos", unit="demo", disable=not config.progress)
     attempts = 0
-    with RobomimicWriter(out, env_args(config), config.valid_fraction) as writer:
+    with RobomimicWriter(out, env_args(config), config.valid_fraction, file_meta(config)) as writer:
         kept = 0
         for _, episode in _attempts(config):
             attempts += 1

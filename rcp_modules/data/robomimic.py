@@ -4,7 +4,9 @@ Layout (robomimic's): ``data`` (attrs ``total``, ``env_args`` as JSON) holding `
 groups (attrs ``num_samples``, ``model_file``) with ``obs/<key>``, ``next_obs/<key>``,
 ``actions``, ``states``, ``rewards``, ``dones``; ``mask/train`` and ``mask/valid`` list demo names.
 Images are stored robomimic-style as uint8 ``[T, H, W, 3]``, upright; the reader returns them
-as ``[T, 3, H, W]``, the data contract's layout.
+as ``[T, 3, H, W]``, the data contract's layout. Observations are named as robomimic names them
+in files and as robosuite names them everywhere else (``data/env_meta.py`` holds the map): the
+writer takes and the reader returns robosuite's names.
 """
 
 from __future__ import annotations
@@ -18,6 +20,14 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from rcp_modules.data.env_meta import (
+    FORMAT_VERSION,
+    RCP_ATTR,
+    DatasetEnv,
+    dataset_env,
+    env_obs_name,
+    file_obs_name,
+)
 from rcp_modules.envs.action_spaces import GRIPPER_OPEN, action_space, gripper_state
 from rcp_modules.keys import ANCHOR_NAME, IMAGE_SUFFIX
 
@@ -60,10 +70,18 @@ class RobomimicWriter:
     """Write episodes to a robomimic HDF5 file; the file appears at ``path`` only on :meth:`close`.
 
     Use as a context manager. ``valid_fraction`` of the demos (the last ones) go to ``mask/valid``.
+    ``env_args`` is robomimic's (see ``data/env_meta.py``); ``meta``, the project's metadata,
+    goes to ``data.attrs["rcp"]`` with the format version. ``masks`` (filter key -> demo names,
+    e.g. another file's, :func:`read_masks`) replaces the split by ``valid_fraction``.
     """
 
     def __init__(
-        self, path: str | os.PathLike, env_args: Mapping, valid_fraction: float = 0.1
+        self,
+        path: str | os.PathLike,
+        env_args: Mapping,
+        valid_fraction: float = 0.1,
+        meta: Mapping | None = None,
+        masks: Mapping[str, Sequence[str]] | None = None,
     ) -> None:
         if not 0.0 <= valid_fraction < 1.0:
             raise ValueError(f"valid_fraction must be in [0, 1), got {valid_fraction}")
@@ -73,14 +91,19 @@ class RobomimicWriter:
         self._file = h5py.File(self._tmp, "w")
         self._data = self._file.create_group("data")
         self._data.attrs["env_args"] = json.dumps(dict(env_args))
+        self._data.attrs[RCP_ATTR] = json.dumps({**(meta or {}), "format_version": FORMAT_VERSION})
         self.valid_fraction = valid_fraction
+        self.masks = None if masks is None else {k: list(v) for k, v in masks.items()}
         self._names: list[str] = []
         self._total = 0
 
-    def add(self, episode: Episode) -> str:
+    def add(self, episode: Episode, name: str | None = None) -> str:
+        """Write ``episode`` as ``name`` (default ``demo_<number of demos so far>``)."""
         if len(episode) == 0:
             raise ValueError("cannot write an empty episode")
-        name = f"demo_{len(self._names)}"
+        name = f"demo_{len(self._names)}" if name is None else name
+        if name in self._data:
+            raise ValueError(f"demo {name!r} is written already")
         group = self._data.create_group(name)
         group.attrs["num_samples"] = len(episode)
         if episode.model_file is not None:
@@ -92,6 +115,7 @@ class RobomimicWriter:
                 continue
             sub = group.create_group(section)
             for key, value in obs.items():
+                key = file_obs_name(key)
                 compression = (
                     {"compression": "gzip", "compression_opts": 4}
                     if key.endswith(IMAGE_SUFFIX)
@@ -111,11 +135,17 @@ class RobomimicWriter:
         if self._file is None:
             return
         self._data.attrs["total"] = self._total
-        n_valid = round(len(self._names) * self.valid_fraction)
-        split = len(self._names) - n_valid
-        mask = self._file.create_group("mask")
-        mask.create_dataset("train", data=np.array(self._names[:split], dtype="S"))
-        mask.create_dataset("valid", data=np.array(self._names[split:], dtype="S"))
+        masks = self.masks
+        if masks is None:
+            split = len(self._names) - round(len(self._names) * self.valid_fraction)
+            masks = {"train": self._names[:split], "valid": self._names[split:]}
+        unknown = sorted({n for names in masks.values() for n in names} - set(self._names))
+        if unknown:
+            self.abort()
+            raise ValueError(f"masks name demos that were not written: {unknown}")
+        group = self._file.create_group("mask")
+        for key, names in masks.items():
+            group.create_dataset(key, data=np.array(names, dtype="S"))
         self._file.close()
         self._file = None
         os.replace(self._tmp, self.path)
@@ -144,15 +174,63 @@ def _fail(path, demo: str | None, key: str | None, problem: str) -> DatasetError
 
 
 def _sorted_demos(names) -> list[str]:
+    """Numerically: ``demo_10`` after ``demo_9``, as robomimic sorts them."""
     return sorted(names, key=lambda n: (len(n), n))
 
 
-def read_env_args(path: str | os.PathLike) -> dict:
+def _data_attr(path: str | os.PathLike, name: str) -> dict:
     with h5py.File(path, "r") as f:
         if "data" not in f:
             raise _fail(path, None, "data", "missing group 'data'")
-        raw = f["data"].attrs.get("env_args")
-        return json.loads(raw) if raw is not None else {}
+        raw = f["data"].attrs.get(name)
+        try:
+            return json.loads(raw) if raw is not None else {}
+        except json.JSONDecodeError as error:
+            raise _fail(path, None, f"data.attrs[{name!r}]", f"not JSON ({error})") from None
+
+
+def read_env_args(path: str | os.PathLike) -> dict:
+    """robomimic's ``env_args`` of the file (``{}`` when it has none)."""
+    return _data_attr(path, "env_args")
+
+
+def read_meta(path: str | os.PathLike) -> dict:
+    """The project's metadata of a file written here (``{}`` for other files)."""
+    return _data_attr(path, RCP_ATTR)
+
+
+def read_masks(path: str | os.PathLike) -> dict[str, list[str]]:
+    """The file's ``mask`` group: filter key (``train``, ``valid``, ...) -> demo names."""
+    with h5py.File(path, "r") as f:
+        if "mask" not in f:
+            return {}
+        return {
+            key: [n.decode() if isinstance(n, bytes) else str(n) for n in f["mask"][key][()]]
+            for key in f["mask"]
+        }
+
+
+def read_dataset_env(path: str | os.PathLike) -> DatasetEnv | None:
+    """The env the file's ``env_args`` describe, or ``None`` when it has no ``env_args``."""
+    env_args = read_env_args(path)
+    if not env_args:
+        return None
+    try:
+        return dataset_env(env_args)
+    except ValueError as error:
+        raise _fail(path, None, "env_args", str(error)) from None
+
+
+def observation_names(path: str | os.PathLike) -> list[str]:
+    """The observations of the file's first demo, by robosuite's names (``object-state``)."""
+    names = demo_names(path)
+    if not names:
+        raise _fail(path, None, "data", "no demos")
+    with h5py.File(path, "r") as f:
+        group = f["data"][names[0]]
+        if "obs" not in group:
+            raise _fail(path, names[0], "obs", "missing group 'obs'")
+        return sorted(env_obs_name(key) for key in group["obs"].keys())
 
 
 def demo_names(path: str | os.PathLike, split: str | None = None) -> list[str]:
@@ -178,11 +256,14 @@ def read_robomimic(
 
     Args:
         path: the HDF5 file (ours or a user's robomimic dataset).
-        obs_keys: observation keys to load (``obs/<key>``); ``None`` loads them all.
+        obs_keys: observations to load, by robosuite's name or the file's (``object-state``
+            and ``object`` both read ``obs/object``); ``None`` loads them all. Episodes hold
+            them by robosuite's names.
         split: ``"train"`` or ``"valid"`` to read only that mask; ``None`` reads every demo.
         action_space_name: when the file has no ``obs/anchor``, derive it for this action space
             (``joint_position``: joint positions + the gripper state; ``osc_delta``: zeros +
-            the gripper state, see ``gripper_state``). Without it, files lacking the anchor are read without one.
+            the gripper state, see ``gripper_state``). Without it, files lacking the anchor
+            are read without one.
         with_states: also load ``states`` (MuJoCo states, for replay).
 
     Raises:
@@ -231,17 +312,19 @@ def _read_demo(path, group, name, obs_keys, action_space_name, with_states) -> E
         raise _fail(
             path, name, "num_samples", f"attribute says {int(declared)} steps, 'actions' has {n}"
         )
-    available = list(group["obs"].keys())
-    keys = available if obs_keys is None else list(obs_keys)
+    stored = {env_obs_name(key): key for key in group["obs"].keys()}  # env name -> file name
+    keys = list(stored) if obs_keys is None else [env_obs_name(key) for key in obs_keys]
     obs = {}
     for key in keys:
-        if key in available:
-            obs[key] = _checked(
-                path, name, f"obs/{key}", _from_file_layout(key, group["obs"][key][()]), n
-            )
+        if key in stored:
+            value = _from_file_layout(key, group["obs"][stored[key]][()])
+            obs[key] = _checked(path, name, f"obs/{stored[key]}", value, n)
         elif not (key == ANCHOR_NAME and action_space_name is not None):
             raise _fail(
-                path, name, f"obs/{key}", f"missing observation; the demo has {sorted(available)}"
+                path,
+                name,
+                f"obs/{file_obs_name(key)}",
+                f"missing observation; the demo has {sorted(group['obs'].keys())}",
             )
     wants_anchor = obs_keys is None or ANCHOR_NAME in keys
     if wants_anchor and ANCHOR_NAME not in obs and action_space_name is not None:

@@ -9,13 +9,19 @@ Episodes are truncated at ``horizon`` and, with ``terminate_on_success``, termin
 
 from __future__ import annotations
 
+import copy
 import logging
 from collections.abc import Sequence
+from typing import Any
 
 import mujoco
 import numpy as np
 import robosuite
 import torch
+from robosuite.controllers.composite.composite_controller_factory import (
+    is_part_controller_config,
+    refactor_composite_controller_config,
+)
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
@@ -39,6 +45,46 @@ def default_horizon(task: str) -> int:
     return TASK_HORIZONS.get(task, 500)
 
 
+def robosuite_kwargs(
+    robot: str = "Panda",
+    action_space_name: str = "joint_position",
+    cameras: Sequence[str] = (),
+    image_size: int = 84,
+    horizon: int = 400,
+    control_freq: int = 20,
+    controller_configs: dict | None = None,
+    **kwargs,
+) -> dict[str, Any]:
+    """``robosuite.make``'s keyword arguments for a robot, action space and cameras.
+
+    ``controller_configs`` (e.g. a dataset's, robosuite <= 1.4 part configs included) replaces
+    the action space's own controller. What robomimic files store as ``env_kwargs``.
+    """
+    if robot not in robosuite.ALL_ROBOTS:
+        raise ValueError(f"unknown robot {robot!r}; valid robots: {sorted(robosuite.ALL_ROBOTS)}")
+    if controller_configs is None:
+        controller_configs = action_space(action_space_name).controller_config(robot)
+    elif is_part_controller_config(controller_configs):  # robosuite <= 1.4 (robomimic v1.5 files)
+        controller_configs = refactor_composite_controller_config(
+            copy.deepcopy(controller_configs), robot, ["right"]
+        )
+    cameras = list(cameras)
+    return {
+        "robots": [robot],
+        "controller_configs": controller_configs,
+        "has_renderer": False,
+        "has_offscreen_renderer": bool(cameras),
+        "use_camera_obs": bool(cameras),
+        "camera_names": cameras or ["agentview"],
+        "camera_heights": image_size,
+        "camera_widths": image_size,
+        "horizon": horizon,
+        "control_freq": control_freq,
+        "hard_reset": False,
+        **kwargs,
+    }
+
+
 def make_robosuite(
     task: str,
     robot: str = "Panda",
@@ -48,6 +94,7 @@ def make_robosuite(
     horizon: int = 400,
     control_freq: int = 20,
     seed: int | None = None,
+    controller_configs: dict | None = None,
     **kwargs,
 ):
     """A raw robosuite env configured for ``action_space_name`` (``suite.make`` with our defaults)."""
@@ -55,25 +102,17 @@ def make_robosuite(
         raise ValueError(
             f"unknown robosuite task {task!r}; valid tasks: {sorted(robosuite.ALL_ENVIRONMENTS)}"
         )
-    if robot not in robosuite.ALL_ROBOTS:
-        raise ValueError(f"unknown robot {robot!r}; valid robots: {sorted(robosuite.ALL_ROBOTS)}")
-    cameras = list(cameras)
-    return robosuite.make(
-        task,
-        robots=robot,
-        controller_configs=action_space(action_space_name).controller_config(robot),
-        has_renderer=False,
-        has_offscreen_renderer=bool(cameras),
-        use_camera_obs=bool(cameras),
-        camera_names=cameras or "agentview",
-        camera_heights=image_size,
-        camera_widths=image_size,
-        horizon=horizon,
-        control_freq=control_freq,
-        seed=seed,
-        hard_reset=False,
+    options = robosuite_kwargs(
+        robot,
+        action_space_name,
+        cameras,
+        image_size,
+        horizon,
+        control_freq,
+        controller_configs,
         **kwargs,
     )
+    return robosuite.make(task, seed=seed, **options)
 
 
 def upright(image: np.ndarray) -> np.ndarray:
@@ -94,7 +133,8 @@ class RobosuiteEnv(EnvBase):
         horizon: steps before truncation (default: :data:`TASK_HORIZONS`, else 500).
         seed: seed of the first reset; :meth:`set_seed` reseeds the next reset.
         terminate_on_success: end the episode (``terminated``) at the first success.
-        **kwargs: passed to ``robosuite.make`` (e.g. ``reward_shaping=True``).
+        **kwargs: passed to ``robosuite.make`` (e.g. ``reward_shaping=True``, or a dataset's
+            ``controller_configs``, which then give ``action_space``'s actions their meaning).
     """
 
     def __init__(

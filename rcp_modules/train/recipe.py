@@ -7,6 +7,7 @@ import json
 import random
 import time
 from collections import defaultdict
+from collections.abc import Collection
 from pathlib import Path
 from typing import Any
 
@@ -17,10 +18,12 @@ from omegaconf import DictConfig, OmegaConf
 from rcp_modules.baselines.act import ACTConfig, act_preset
 from rcp_modules.data.buffer import load_windows, make_replay_buffer
 from rcp_modules.data.collect import CollectConfig, collect
+from rcp_modules.data.env_meta import env_obs_name
 from rcp_modules.data.robomimic import demo_names
 from rcp_modules.deploy.onnx_export import export_and_check, random_observations
 from rcp_modules.keys import ANCHOR_NAME, camera_name
 from rcp_modules.policy.presets import RCPConfig, preset
+from rcp_modules.train.dataset_config import configure_from_dataset, explicit_keys
 from rcp_modules.train.distributed import Distributed, init_distributed, shutdown_distributed
 from rcp_modules.train.evaluation import EvalConfig, evaluate_policy, merge_results
 from rcp_modules.train.trainer import POLICIES, PolicySpec, TrainConfig, Trainer, fit_normalization
@@ -88,7 +91,8 @@ def demo_file(cfg: DictConfig) -> Path:
         return Path(cfg.data.path)
     cams = "-".join(cfg.obs.cameras) or "state"
     size = f"_{cfg.obs.image_size}px" if cfg.obs.cameras else ""
-    name = f"{cfg.env.name}_{cfg.env.robot}_{cfg.data.n_demos}_{cams}{size}_h{cfg.env.horizon}_valid{cfg.data.valid_fraction}_seed{cfg.data.seed}"
+    space = "" if cfg.env.action_space == "joint_position" else f"_{cfg.env.action_space}"
+    name = f"{cfg.env.name}_{cfg.env.robot}{space}_{cfg.data.n_demos}_{cams}{size}_h{cfg.env.horizon}_valid{cfg.data.valid_fraction}_seed{cfg.data.seed}"
     return Path(cfg.data.cache_dir) / f"{name}.hdf5"
 
 
@@ -103,6 +107,7 @@ def ensure_demos(cfg: DictConfig, progress: bool) -> Path:
                 n=cfg.data.n_demos,
                 out=str(path),
                 robot=cfg.env.robot,
+                action_space=cfg.env.action_space,
                 cameras=list(cfg.obs.cameras),
                 image_size=cfg.obs.image_size,
                 seed=cfg.data.seed,
@@ -127,19 +132,25 @@ def observation_names(cfg: DictConfig) -> tuple[list[str], list[str]]:
     """The run's low-dimensional and camera observation names.
 
     RCP reads the anchor on its own (it starts the cascade); ACT gets it as one more state entry.
+    Names are robosuite's (a file's ``object`` is ``object-state``).
     """
     state = list(cfg.env.proprio_keys) + (list(cfg.env.object_keys) if cfg.obs.object_state else [])
+    state = [env_obs_name(name) for name in state]
     if policy_kind(cfg) == "act":
         state.append(ANCHOR_NAME)
     return state, [camera_name(camera) for camera in cfg.obs.cameras]
 
 
 def env_kwargs(cfg: DictConfig, evaluation: bool = False) -> dict[str, Any]:
-    """``RobosuiteEnv`` arguments of the run (``eval.horizon`` replaces the horizon for evaluation)."""
+    """``RobosuiteEnv`` arguments of the run (``eval.horizon`` replaces the horizon for evaluation).
+
+    A run on a dataset file also passes the file's control frequency, controller config and
+    other ``robosuite.make`` arguments (:func:`configure_from_dataset` puts them in ``env``).
+    """
     horizon = cfg.env.horizon
     if evaluation and cfg.get("eval") is not None and cfg.eval.get("horizon"):
         horizon = cfg.eval.horizon
-    return {
+    kwargs = {
         "task": cfg.env.name,
         "robot": cfg.env.robot,
         "action_space": cfg.env.action_space,
@@ -147,6 +158,13 @@ def env_kwargs(cfg: DictConfig, evaluation: bool = False) -> dict[str, Any]:
         "image_size": cfg.obs.image_size,
         "horizon": horizon,
     }
+    if cfg.env.get("control_freq") is not None:
+        kwargs["control_freq"] = int(cfg.env.control_freq)
+    if cfg.env.get("controller_configs") is not None:
+        kwargs["controller_configs"] = OmegaConf.to_container(cfg.env.controller_configs)
+    if cfg.env.get("robosuite_kwargs"):
+        kwargs.update(OmegaConf.to_container(cfg.env.robosuite_kwargs))
+    return kwargs
 
 
 def model_config(cfg: DictConfig) -> RCPConfig | ACTConfig:
@@ -198,9 +216,15 @@ def save_training_curve(rows: dict[int, dict[str, float]], path: Path) -> None:
 
 
 def run(
-    cfg: DictConfig, out_dir: Path, distributed: Distributed | None = None
+    cfg: DictConfig,
+    out_dir: Path,
+    distributed: Distributed | None = None,
+    explicit: Collection[str] = (),
 ) -> dict[str, Any] | None:
     """Generate or reuse demos, train, evaluate; write the outputs and return ``results.json``'s content.
+
+    With ``data.path``, the env comes from the file and the keys in ``explicit`` (those the
+    command line set, :func:`explicit_keys`) must agree with it (:func:`configure_from_dataset`).
 
     Under torchrun (``distributed``): rank 0 collects the demos, logs and writes every output;
     each rank trains on its own samples and runs its share of the evaluation seeds; the
@@ -208,6 +232,8 @@ def run(
     """
     dist = distributed or Distributed()
     main = dist.is_main
+    if cfg.data.path:
+        cfg = configure_from_dataset(cfg, explicit)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     progress = bool(cfg.get("progress", True)) and main
@@ -347,7 +373,8 @@ def hydra_main(cfg: DictConfig) -> dict[str, Any] | None:
     dist = init_distributed(cfg.train.get("device", "cpu"))
     try:
         out_dir = Path(dist.broadcast(HydraConfig.get().runtime.output_dir))
-        results = run(cfg, out_dir, dist)
+        explicit = explicit_keys(HydraConfig.get().overrides.task)
+        results = run(cfg, out_dir, dist, explicit)
         if results is not None:
             print(summary(results))
             print(f"outputs: {out_dir}")

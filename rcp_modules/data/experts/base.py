@@ -37,9 +37,10 @@ class ScriptedExpert:
     """Base expert: follows a list of waypoints with differential inverse kinematics."""
 
     def __init__(self, env, rng: np.random.Generator) -> None:
-        if env.action_space_name != "joint_position":
+        if env.action_space_name not in ("joint_position", "osc_delta"):
             raise ValueError(
-                f"scripted experts act in 'joint_position', the env uses {env.action_space_name!r}"
+                f"scripted experts act in 'joint_position' or 'osc_delta', "
+                f"the env uses {env.action_space_name!r}"
             )
         self.env = env
         self.sim = env.robosuite_env.sim
@@ -75,7 +76,7 @@ class ScriptedExpert:
         return self._index >= len(self.plan)
 
     def act(self) -> np.ndarray:
-        """The next action: absolute joint targets + gripper command."""
+        """The next action: the arm command of the env's action space + gripper command."""
         wp = self.plan[min(self._index, len(self.plan) - 1)]
         self.controller.update(force=True)
         target = wp.position()
@@ -89,9 +90,19 @@ class ScriptedExpert:
         self._steps += 1
         step = error * min(1.0, self.speed / max(np.linalg.norm(error), 1e-9))
         step = step + self.rng.normal(0.0, self.noise, 3)
-        return np.concatenate(
-            [self.joint_targets(step, yaw_matrix(self.yaw) @ self.down), [wp.gripper]]
-        )
+        target_mat = yaw_matrix(self.yaw) @ self.down
+        if self.env.action_space_name == "osc_delta":
+            return np.concatenate([self.osc_delta(step, target_mat), [wp.gripper]])
+        return np.concatenate([self.joint_targets(step, target_mat), [wp.gripper]])
+
+    def osc_delta(self, dpos: np.ndarray, target_mat: np.ndarray) -> np.ndarray:
+        """OSC_POSE's normalised delta that moves the grip site by ``dpos`` towards ``target_mat``."""
+        ctrl = self.controller
+        dori = np.clip(orientation_error(target_mat, ctrl.ref_ori_mat), -0.1, 0.1)
+        if ctrl.input_ref_frame == "base":
+            dpos, dori = ctrl.origin_ori.T @ dpos, ctrl.origin_ori.T @ dori
+        scale = np.abs(ctrl.output_max - ctrl.output_min) / np.abs(ctrl.input_max - ctrl.input_min)
+        return np.clip(np.concatenate([dpos, dori]) / scale, ctrl.input_min, ctrl.input_max)
 
     def joint_targets(
         self, dpos: np.ndarray, target_mat: np.ndarray, damping: float = 0.05

@@ -1,0 +1,103 @@
+"""A run on a user's robomimic file: the env comes from the file, a contradicting config is refused.
+
+``python recipes/bc_rcp.py data.path=FILE`` takes the task, robot, controller (hence the action
+space), control frequency and horizon from the file's ``env_args``. What the command line sets
+explicitly must agree with the file; defaults give way to it. Every check runs before a demo is
+loaded or a step trained.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Collection, Sequence
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf, open_dict
+
+from rcp_modules.data.env_meta import env_obs_name, file_obs_name
+from rcp_modules.data.robomimic import observation_names, read_dataset_env
+from rcp_modules.keys import ANCHOR_NAME, camera_name
+
+GROUP_KEYS = {"env": "env.name", "obs": "obs.name", "model": "model.preset"}
+"""A config group chosen on the command line (``env=Stack``) sets this key."""
+
+
+class ConfigError(ValueError):
+    """A run configuration that contradicts its dataset; the message names both sides."""
+
+
+def explicit_keys(overrides: Sequence[str]) -> set[str]:
+    """The config keys a command line sets: ``env=Stack`` -> ``env.name``, ``+a.b=1`` -> ``a.b``."""
+    keys = set()
+    for override in overrides:
+        key = override.split("=", 1)[0].lstrip("+~")
+        keys.add(GROUP_KEYS.get(key, key))
+    return keys
+
+
+def _set(cfg: DictConfig, key: str, value) -> None:
+    with open_dict(cfg):
+        OmegaConf.update(cfg, key, value, merge=False)
+
+
+def configure_from_dataset(cfg: DictConfig, explicit: Collection[str] = ()) -> DictConfig:
+    """``cfg`` with its env taken from ``data.path``'s ``env_args``, or :class:`ConfigError`.
+
+    ``explicit`` are the keys the user set (:func:`explicit_keys`): those must agree with the
+    file, the others take the file's values. Observation keys (``env.proprio_keys``,
+    ``env.object_keys``, the cameras of ``obs``) must be in the file under either name;
+    ``env.object_keys`` come back by robosuite's names.
+    """
+    path = Path(cfg.data.path)
+    if not path.is_file():
+        raise FileNotFoundError(f"data.path={path} does not exist")
+    cfg = cfg.copy()
+    described = read_dataset_env(path)
+    problems = []
+    if described is not None:
+        source = f"{path} (data.attrs['env_args'])"
+        for key, value in (
+            ("env.name", described.task),
+            ("env.robot", described.robot),
+            ("env.action_space", described.action_space),
+        ):
+            current = OmegaConf.select(cfg, key)
+            if current == value:
+                continue
+            if key in explicit:
+                problems.append(f"{key}={current} contradicts {source}, which has {value}")
+            else:
+                _set(cfg, key, value)
+        if "env.horizon" not in explicit:
+            _set(cfg, "env.horizon", described.env_kwargs()["horizon"])
+        _set(cfg, "env.control_freq", described.control_freq)
+        _set(cfg, "env.controller_configs", described.controller_configs)
+        _set(cfg, "env.robosuite_kwargs", described.robosuite_kwargs)
+
+    stored = observation_names(path)
+    wanted = [("env.proprio_keys", name) for name in cfg.env.proprio_keys]
+    if cfg.obs.object_state:
+        wanted += [("env.object_keys", name) for name in cfg.env.object_keys]
+    wanted += [("obs.cameras", camera_name(camera)) for camera in cfg.obs.cameras]
+    for key, name in wanted:
+        if env_obs_name(name) not in stored:
+            alias = f" (in files: {file_obs_name(name)!r})" if file_obs_name(name) != name else ""
+            hint = (
+                " (render them: python -m rcp_modules.data.render)" if key == "obs.cameras" else ""
+            )
+            problems.append(
+                f"{key} asks for {name!r}{alias}, but the demos of {path} have "
+                f"{[file_obs_name(n) for n in stored]}{hint}"
+            )
+    if (
+        cfg.env.action_space == "joint_position"
+        and ANCHOR_NAME not in stored
+        and "robot0_joint_pos" not in stored
+    ):
+        problems.append(
+            f"env.action_space=joint_position needs 'robot0_joint_pos' (or 'anchor') in {path} "
+            "to form the anchor"
+        )
+    if problems:
+        raise ConfigError("the run does not fit its dataset:\n  " + "\n  ".join(problems))
+    _set(cfg, "env.object_keys", [env_obs_name(name) for name in cfg.env.object_keys])
+    return cfg
