@@ -111,6 +111,7 @@ def test_rgb_run_saves_evaluation_videos(tmp_path):
         run_dir,
         "obs=rgb",
         "obs.image_size=32",
+        "obs.crop=28",
         "data.n_demos=2",
         "data.valid_fraction=0.0",
         "train.steps=2",

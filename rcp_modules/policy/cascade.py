@@ -66,6 +66,8 @@ class RecursiveCascadePolicy(nn.Module):
             ffn_dim=config.ffn_dim,
             dropout=config.dropout,
             frozen_batchnorm=config.frozen_batchnorm,
+            group_norm=config.group_norm,
+            image_crop=config.image_crop,
         )
         self.action_normalizer = ZScore(action_dim)
         self.waypoint_encoder = WaypointEncoder(action_dim, d)
@@ -115,7 +117,7 @@ class RecursiveCascadePolicy(nn.Module):
         set_stats(self.normalizers, stats)
 
     def backbone_parameters(self) -> list[nn.Parameter]:
-        """The camera backbones' parameters (trained at ``train.backbone_lr``)."""
+        """The camera backbones' parameters (trained at ``train.backbone_lr`` when pretrained)."""
         return [p for cam in self.observation_encoder.cameras for p in cam.backbone.parameters()]
 
     def encode(self, *observations: Tensor) -> Tensor:

@@ -49,25 +49,89 @@ class StateTokenizer(nn.Module):
         return self.proj(self.normalizer(x))
 
 
-def resnet18_trunk(frozen_batchnorm: bool = False) -> nn.Sequential:
-    """torchvision's ResNet-18 (no weights: nothing is downloaded) without pooling and classifier."""
-    norm = torchvision.ops.FrozenBatchNorm2d if frozen_batchnorm else None
+def resnet18_trunk(frozen_batchnorm: bool = False, group_norm: bool = False) -> nn.Sequential:
+    """torchvision's ResNet-18 (random weights: nothing is downloaded) without pooling and classifier.
+
+    ``group_norm`` replaces every BatchNorm by a GroupNorm of 16 channels per group (Diffusion
+    Policy's choice for trunks trained from scratch); ``frozen_batchnorm`` freezes the
+    statistics, for pretrained weights (with random ones it is the identity).
+    """
+    if frozen_batchnorm and group_norm:
+        raise ValueError("choose frozen_batchnorm or group_norm, not both")
+    norm = None
+    if frozen_batchnorm:
+        norm = torchvision.ops.FrozenBatchNorm2d
+    elif group_norm:
+        norm = lambda channels: nn.GroupNorm(channels // 16, channels)  # noqa: E731
     resnet = torchvision.models.resnet18(weights=None, norm_layer=norm)
     return nn.Sequential(*list(resnet.children())[:-2])
 
 
+def random_crop(images: Tensor, size: int) -> Tensor:
+    """An independent random ``size`` x ``size`` crop of each image ``[B, C, H, W]``."""
+    b, _, h, w = images.shape
+    top = torch.randint(0, h - size + 1, (b, 1), device=images.device)
+    left = torch.randint(0, w - size + 1, (b, 1), device=images.device)
+    steps = torch.arange(size, device=images.device)
+    rows, cols = top + steps, left + steps  # [B, size]
+    batch = torch.arange(b, device=images.device)[:, None, None]
+    crops = images.permute(0, 2, 3, 1)[batch, rows[:, :, None], cols[:, None, :]]  # [B, s, s, C]
+    return crops.permute(0, 3, 1, 2)  # [B, C, s, s]
+
+
+def centre_crop(images: Tensor, size: int) -> Tensor:
+    """The central ``size`` x ``size`` crop of images ``[..., H, W]`` (a static slice in ONNX)."""
+    h, w = images.shape[-2:]
+    top, left = (h - size) // 2, (w - size) // 2
+    return images[..., top : top + size, left : left + size]
+
+
+class ImageCrop(nn.Module):
+    """Random crops in training, the centre crop in evaluation (robomimic's crop randomizer).
+
+    One module for every path an image takes: the env's and the dataset's images both enter the
+    policy uncropped, and the exported ONNX graph (eval mode) does the centre crop itself.
+    ``size=None`` passes images through.
+    """
+
+    def __init__(self, image_size: tuple[int, int], size: int | None) -> None:
+        super().__init__()
+        if size is not None and not 1 <= size <= min(image_size):
+            raise ValueError(
+                f"image_crop must be in [1, {min(image_size)}] for images {list(image_size)}, got {size}"
+            )
+        self.size = size
+        self.output_size = tuple(image_size) if size is None else (size, size)
+
+    def forward(self, images: Tensor) -> Tensor:
+        if self.size is None:
+            return images
+        return random_crop(images, self.size) if self.training else centre_crop(images, self.size)
+
+
 class CameraTokenizer(nn.Module):
-    """A uint8 image ``[B, 3, H, W]`` to ``h*w`` spatial tokens ``[B, h*w, D]``."""
+    """A uint8 image ``[B, 3, H, W]`` to ``h*w`` spatial tokens ``[B, h*w, D]``.
+
+    The image is cropped (:class:`ImageCrop`), scaled to ImageNet statistics and run through the
+    ResNet-18 trunk in channels-last memory layout (faster convolutions on CPUs).
+    """
 
     def __init__(
-        self, image_size: tuple[int, int], dim: int, frozen_batchnorm: bool = False
+        self,
+        image_size: tuple[int, int],
+        dim: int,
+        frozen_batchnorm: bool = False,
+        group_norm: bool = False,
+        crop: int | None = None,
     ) -> None:
         super().__init__()
         self.image_size = tuple(image_size)
-        self.backbone = resnet18_trunk(frozen_batchnorm)
+        self.crop = ImageCrop(self.image_size, crop)
+        self.backbone = resnet18_trunk(frozen_batchnorm, group_norm)
+        self.backbone.to(memory_format=torch.channels_last)
         self.proj = nn.Conv2d(512, dim, kernel_size=1)
         with torch.no_grad():
-            h, w = self.backbone.eval()(torch.zeros(1, 3, *self.image_size)).shape[-2:]
+            h, w = self.backbone.eval()(torch.zeros(1, 3, *self.crop.output_size)).shape[-2:]
         self.backbone.train()
         self.feature_size = (h, w)
         self.register_buffer("positions", sinusoidal_positions_2d(h, w, dim), persistent=False)
@@ -83,7 +147,8 @@ class CameraTokenizer(nn.Module):
         return self.feature_size[0] * self.feature_size[1]
 
     def forward(self, image: Tensor) -> Tensor:
-        x = (image.float() / 255.0 - self.pixel_mean) / self.pixel_std  # [B, 3, H, W]
+        x = (self.crop(image).float() / 255.0 - self.pixel_mean) / self.pixel_std  # [B, 3, h0, w0]
+        x = x.contiguous(memory_format=torch.channels_last)
         features = self.proj(self.backbone(x))  # [B, D, h, w]
         return features.flatten(2).transpose(1, 2) + self.positions  # [B, h*w, D]
 
@@ -106,6 +171,8 @@ class ObservationEncoder(nn.Module):
         ffn_dim: int,
         dropout: float = 0.0,
         frozen_batchnorm: bool = False,
+        group_norm: bool = False,
+        image_crop: int | None = None,
     ) -> None:
         super().__init__()
         if not state_shapes and not camera_shapes:
@@ -116,7 +183,8 @@ class ObservationEncoder(nn.Module):
         self.camera_shapes = {k: (int(v[0]), int(v[1])) for k, v in camera_shapes.items()}
         self.states = nn.ModuleList(StateTokenizer(f, dim) for f in self.state_shapes.values())
         self.cameras = nn.ModuleList(
-            CameraTokenizer(size, dim, frozen_batchnorm) for size in self.camera_shapes.values()
+            CameraTokenizer(size, dim, frozen_batchnorm, group_norm, image_crop)
+            for size in self.camera_shapes.values()
         )
         self.source_embedding = nn.Parameter(torch.randn(len(self.in_keys), dim) * 0.02)
         self.layers = nn.ModuleList(

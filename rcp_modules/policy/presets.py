@@ -32,7 +32,11 @@ class RCPConfig:
     ffn_ratio: int = 4
     dropout: float = 0.1
     proprio_token: bool = True
-    frozen_batchnorm: bool = False
+    frozen_batchnorm: bool = False  # for pretrained backbone weights (train.backbone_weights)
+    group_norm: bool = False  # GroupNorm in the camera trunk (for random weights)
+    image_crop: int | None = (
+        None  # random crops of this size in training, the centre one at inference
+    )
 
     def __post_init__(self) -> None:
         check_fields(
@@ -52,6 +56,11 @@ class RCPConfig:
                 "encoder_layers": (self.encoder_layers >= 0, ">= 0"),
                 "ffn_ratio": (self.ffn_ratio >= 1, ">= 1"),
                 "dropout": (0.0 <= self.dropout < 1.0, "in [0, 1)"),
+                "group_norm": (
+                    not (self.group_norm and self.frozen_batchnorm),
+                    "False with frozen_batchnorm (choose one normalisation)",
+                ),
+                "image_crop": (self.image_crop is None or self.image_crop >= 1, "None or >= 1"),
             },
         )
 

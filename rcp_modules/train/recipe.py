@@ -26,7 +26,14 @@ from rcp_modules.policy.presets import RCPConfig, preset
 from rcp_modules.train.dataset_config import configure_from_dataset, explicit_keys
 from rcp_modules.train.distributed import Distributed, init_distributed, shutdown_distributed
 from rcp_modules.train.evaluation import EvalConfig, evaluate_policy, merge_results
-from rcp_modules.train.trainer import POLICIES, PolicySpec, TrainConfig, Trainer, fit_normalization
+from rcp_modules.train.trainer import (
+    POLICIES,
+    PolicySpec,
+    TrainConfig,
+    Trainer,
+    fit_normalization,
+    load_backbone_weights,
+)
 
 TRAIN_KEYS = {f for f in TrainConfig.__dataclass_fields__}
 EVAL_KEYS = {f for f in EvalConfig.__dataclass_fields__}
@@ -172,6 +179,12 @@ def model_config(cfg: DictConfig) -> RCPConfig | ACTConfig:
     overrides = OmegaConf.to_container(cfg.model.overrides)
     if policy_kind(cfg) == "act":
         return act_preset(cfg.model.preset, **overrides)
+    if cfg.obs.cameras and cfg.obs.get("crop") is not None:
+        if not 1 <= cfg.obs.crop <= cfg.obs.image_size:
+            raise ValueError(
+                f"obs.crop={cfg.obs.crop} must be in [1, obs.image_size={cfg.obs.image_size}]"
+            )
+        overrides.setdefault("image_crop", int(cfg.obs.crop))
     return preset(cfg.model.preset, **overrides)
 
 
@@ -289,6 +302,8 @@ def run(
             metrics.load(Path(cfg.resume).parent / "metrics.csv")
     else:
         fit_normalization(trainer.policy, train)
+        if train_cfg.backbone_weights:
+            load_backbone_weights(trainer.policy, train_cfg.backbone_weights)
     trainer.fit(progress)
     policy = trainer.policy.cpu().eval()
     if metrics:

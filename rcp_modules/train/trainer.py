@@ -31,13 +31,19 @@ from rcp_modules.policy.presets import RCPConfig
 from rcp_modules.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from rcp_modules.train.distributed import Distributed
 
+PRECISIONS = ("fp32", "bf16")
+
 
 @dataclass
 class TrainConfig:
     steps: int = 3000
     batch_size: int = 64
     lr: float = 3e-4
-    backbone_lr: float = 3e-5
+    backbone_lr: float = (
+        3e-5  # for pretrained camera trunks (backbone_weights); random ones train at lr
+    )
+    backbone_weights: str | None = None  # a torchvision resnet18 state_dict for every camera trunk
+    precision: str = "fp32"  # fp32 | bf16 (autocast of the forward pass)
     weight_decay: float = 0.05
     betas: tuple[float, float] = (0.9, 0.95)
     warmup_steps: int = 150
@@ -65,6 +71,10 @@ class TrainConfig:
             raise ValueError(f"train.device: {error}") from None
         if device.type == "cuda" and not torch.cuda.is_available():
             raise ValueError(f"train.device={self.device!r}, but torch sees no CUDA device")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"train.precision must be one of {PRECISIONS}, got {self.precision!r}")
+        if self.backbone_weights is not None and not Path(self.backbone_weights).is_file():
+            raise ValueError(f"train.backbone_weights={self.backbone_weights}: no such file")
         if self.warmup_steps < 0 or self.grad_clip <= 0 or self.weight_decay < 0:
             raise ValueError(
                 "train.warmup_steps and train.weight_decay must be >= 0, train.grad_clip > 0"
@@ -91,6 +101,14 @@ class PolicySpec:
     def __post_init__(self) -> None:
         if self.policy not in POLICIES:
             raise ValueError(f"unknown policy {self.policy!r}; expected one of {POLICIES}")
+        config_class = ACTConfig if self.policy == "act" else RCPConfig
+        unknown = sorted(set(self.model) - set(config_class.__dataclass_fields__))
+        if unknown:
+            raise ValueError(
+                f"{config_class.__name__} has no fields {unknown} (a checkpoint of a newer version?)"
+            )
+        # fields added since a checkpoint was written take their defaults, as when it is built
+        self.model = config_class(**self.model).to_dict()
         if self.policy == "act" and self.cameras:
             raise ValueError(
                 f"the ACT baseline takes low-dimensional observations only (TorchRL's ACTModel "
@@ -173,10 +191,47 @@ def fit_normalization(policy: RecursiveCascadePolicy | ACTPolicy, train: TensorD
     policy.set_stats(stats)
 
 
+def load_backbone_weights(policy: RecursiveCascadePolicy | ACTPolicy, path: str | Path) -> None:
+    """Load a torchvision ResNet-18 ``state_dict`` into every camera trunk (its classifier left out)."""
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    cameras = getattr(getattr(policy, "observation_encoder", None), "cameras", [])
+    if not cameras:
+        raise ValueError(f"train.backbone_weights={path}, but the policy has no camera")
+    for camera in cameras:
+        # the trunk is resnet18's children without avgpool and fc: conv1, bn1, relu, maxpool, layer1..4
+        names = ["conv1", "bn1", "relu", "maxpool", "layer1", "layer2", "layer3", "layer4"]
+        trunk = {
+            f"{names.index(key.split('.')[0])}.{key.split('.', 1)[1]}": value
+            for key, value in state.items()
+            if key.split(".")[0] in names
+        }
+        try:
+            missing, unexpected = camera.backbone.load_state_dict(trunk, strict=False)
+        except RuntimeError as error:  # shapes that differ
+            raise ValueError(f"{path}: not a torchvision resnet18 state_dict ({error})") from None
+        if missing or unexpected:
+            raise ValueError(
+                f"{path}: not a torchvision resnet18 state_dict for this trunk "
+                f"(missing {missing[:4]}, unexpected {unexpected[:4]})"
+            )
+
+
+def check_backbone(spec: PolicySpec, config: TrainConfig) -> None:
+    """Refuse frozen BatchNorm on random camera trunks: its statistics (0, 1) make it the identity."""
+    if spec.cameras and spec.model.get("frozen_batchnorm") and config.backbone_weights is None:
+        raise ValueError(
+            "model frozen_batchnorm=True with random camera weights: FrozenBatchNorm2d keeps "
+            "mean 0 and variance 1, so every BatchNorm would be the identity. Give pretrained "
+            "weights (train.backbone_weights=PATH, a torchvision resnet18 state_dict) or drop "
+            "frozen_batchnorm (group_norm=true is the from-scratch alternative)"
+        )
+
+
 def make_optimizer(
     policy: RecursiveCascadePolicy | ACTPolicy, config: TrainConfig
 ) -> torch.optim.AdamW:
-    backbone = policy.backbone_parameters()
+    """AdamW over the policy; pretrained camera trunks (``backbone_weights``) at ``backbone_lr``."""
+    backbone = policy.backbone_parameters() if config.backbone_weights else []
     ids = {id(p) for p in backbone}
     rest = [p for p in policy.parameters() if id(p) not in ids]
     groups = [{"params": rest, "lr": config.lr}]
@@ -236,6 +291,7 @@ class Trainer:
         on_checkpoint: Callable[[], None] | None = None,
         distributed: Distributed | None = None,
     ) -> None:
+        check_backbone(spec, config)
         self.spec, self.config = spec, config
         self.distributed = distributed or Distributed()
         self.device = torch.device(config.device)
@@ -319,7 +375,11 @@ class Trainer:
     def train_step(self) -> tuple[TensorDict, torch.Tensor, torch.Tensor]:
         """One optimiser step on a sampled batch: the losses, their total and the gradient norm."""
         batch = self.train_buffer.sample().to(self.device)
-        losses = TensorDict(self.ddp(batch)) if self.ddp is not None else self.loss(batch)
+        with torch.autocast(
+            self.device.type, dtype=torch.bfloat16, enabled=self.config.precision == "bf16"
+        ):
+            losses = TensorDict(self.ddp(batch)) if self.ddp is not None else self.loss(batch)
+        losses = losses.float()
         loss = total_loss(losses)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()

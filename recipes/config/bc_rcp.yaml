@@ -1,5 +1,5 @@
 # python recipes/bc_rcp.py env=Lift  (groups: env=Lift|Stack|PickPlaceCan|Square, model=small|base|large,
-#                                     obs=state|rgb|rgb224, logger=csv|wandb)
+#                                     obs=state|rgb|rgb_agentview|rgb224, logger=csv|wandb)
 defaults:
   - env: Lift
   - model: small
@@ -22,7 +22,9 @@ train:
   steps: 3000         # paper: 20,000 epochs on a GPU; this default fits the 20-minute CPU budget
   batch_size: 64      # paper: 64
   lr: 3.0e-4          # paper: 1e-4 (for 20,000 epochs); the short CPU schedule needs a larger step
-  backbone_lr: 3.0e-5 # paper: 1e-5; a tenth of lr, as in the paper
+  backbone_lr: 3.0e-5 # paper: 1e-5, a tenth of lr; only for pretrained camera trunks (backbone_weights)
+  backbone_weights: null  # a torchvision resnet18 state_dict (.pt) for the camera trunks; null: random, trained at lr
+  precision: fp32     # fp32 | bf16 (autocast of the forward pass)
   weight_decay: 0.05  # paper: 0.05
   betas: [0.9, 0.95]  # paper: AdamW (0.9, 0.95)
   warmup_steps: 150   # paper: 40 warm-up epochs; 5% of the schedule here

@@ -1,4 +1,5 @@
 name: rgb
-object_state: false   # robomimic's image setting: camera + proprioception, no object poses
-cameras: [agentview]
+object_state: false   # robomimic's image setting: cameras + proprioception, no object poses
+cameras: [agentview, robot0_eye_in_hand]  # robomimic's standard pair
 image_size: 84
+crop: 76              # random 76x76 crops in training, the centre crop at evaluation (and in ONNX)

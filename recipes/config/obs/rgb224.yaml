@@ -2,3 +2,4 @@ name: rgb224
 object_state: false
 cameras: [agentview]
 image_size: 224       # the paper's resolution
+crop: 200             # random 200x200 crops in training, the centre crop at evaluation (and in ONNX)

@@ -1,0 +1,5 @@
+name: rgb_agentview
+object_state: false   # one camera + proprioception, no object poses
+cameras: [agentview]
+image_size: 84
+crop: 76              # random 76x76 crops in training, the centre crop at evaluation (and in ONNX)
