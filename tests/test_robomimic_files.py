@@ -8,7 +8,6 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-import robosuite
 from hydra import compose, initialize_config_dir
 
 from rcp_modules.data.collect import CollectConfig, collect, make_env, record_episode
@@ -327,17 +326,9 @@ def test_robomimic_reads_our_files_and_makes_their_env(tmp_path):
     assert sample["obs"]["object"].shape == (10, 10) and sample["actions"].shape == (10, 8)
 
     env_meta = FileUtils.get_env_metadata_from_dataset(dataset_path=str(path))
-    # robomimic's EnvRobosuite imports mujoco_py, which robosuite 1.5 no longer uses: this is
-    # the robosuite.make call it makes, with the flags it sets
-    flags = {
-        "has_renderer": False,
-        "has_offscreen_renderer": False,
-        "ignore_done": True,
-        "use_object_obs": True,
-        "use_camera_obs": False,
-        "camera_depths": False,
-    }
-    env = robosuite.make(env_meta["env_name"], **{**env_meta["env_kwargs"], **flags})
+    # robomimic's EnvRobosuite imports mujoco_py, which robosuite 1.5 no longer uses:
+    # make_env_from_metadata makes the robosuite.make call it makes, with its flags
+    env = make_env_from_metadata(env_meta)
     try:
         assert env.action_dim == 8
     finally:

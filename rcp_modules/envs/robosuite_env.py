@@ -85,34 +85,13 @@ def robosuite_kwargs(
     }
 
 
-def make_robosuite(
-    task: str,
-    robot: str = "Panda",
-    action_space_name: str = "joint_position",
-    cameras: Sequence[str] = (),
-    image_size: int = 84,
-    horizon: int = 400,
-    control_freq: int = 20,
-    seed: int | None = None,
-    controller_configs: dict | None = None,
-    **kwargs,
-):
-    """A raw robosuite env configured for ``action_space_name`` (``suite.make`` with our defaults)."""
+def make_robosuite(task: str, seed: int | None = None, **kwargs):
+    """A raw robosuite env: ``robosuite.make(task, **robosuite_kwargs(**kwargs))``."""
     if task not in robosuite.ALL_ENVIRONMENTS:
         raise ValueError(
             f"unknown robosuite task {task!r}; valid tasks: {sorted(robosuite.ALL_ENVIRONMENTS)}"
         )
-    options = robosuite_kwargs(
-        robot,
-        action_space_name,
-        cameras,
-        image_size,
-        horizon,
-        control_freq,
-        controller_configs,
-        **kwargs,
-    )
-    return robosuite.make(task, seed=seed, **options)
+    return robosuite.make(task, seed=seed, **robosuite_kwargs(**kwargs))
 
 
 def upright(image: np.ndarray) -> np.ndarray:
@@ -160,7 +139,15 @@ class RobosuiteEnv(EnvBase):
         self.terminate_on_success = terminate_on_success
         self._space = globals()["action_space"](action_space)
         self._env = make_robosuite(
-            task, robot, action_space, cameras, image_size, horizon, control_freq, seed, **kwargs
+            task,
+            seed,
+            robot=robot,
+            action_space_name=action_space,
+            cameras=cameras,
+            image_size=image_size,
+            horizon=horizon,
+            control_freq=control_freq,
+            **kwargs,
         )
         self._gripper_command = GRIPPER_OPEN
         self._steps = 0
