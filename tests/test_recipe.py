@@ -372,3 +372,15 @@ def test_a_run_killed_mid_training_resumes_to_the_same_final_step(tmp_path):
         for line in (resumed_dir / "metrics.csv").read_text().splitlines()[1:]
     ]
     assert steps[0] == 20 and steps[-1] == 600  # the metrics cover the whole run
+
+
+def test_camera_runs_collect_and_evaluate_with_workers_by_default():
+    from hydra import compose, initialize_config_dir
+
+    from rcp_modules.train.recipe import workers
+
+    with initialize_config_dir(str(ROOT / "recipes" / "config"), version_base=None):
+        state, rgb = compose("bc_rcp"), compose("bc_rcp", ["obs=rgb"])
+    assert workers(state, state.data.workers) == 1
+    assert workers(rgb, rgb.data.workers) == 2 and workers(rgb, None, at_most=1) == 1
+    assert workers(rgb, 3) == 3  # what the user sets wins

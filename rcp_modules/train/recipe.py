@@ -118,13 +118,26 @@ def ensure_demos(cfg: DictConfig, progress: bool) -> Path:
                 cameras=list(cfg.obs.cameras),
                 image_size=cfg.obs.image_size,
                 seed=cfg.data.seed,
-                workers=cfg.data.workers,
+                workers=workers(cfg, cfg.data.workers),
                 horizon=cfg.env.horizon,
                 valid_fraction=cfg.data.valid_fraction,
                 progress=progress,
             )
         )
     return path
+
+
+CAMERA_WORKERS = 2
+"""Processes for demo collection and evaluation with cameras, when not set: rendering dominates."""
+
+
+def workers(cfg: DictConfig, configured: int | None, at_most: int | None = None) -> int:
+    """``configured``, or by default :data:`CAMERA_WORKERS` (at most ``at_most``) with cameras
+    and 1 without."""
+    if configured is not None:
+        return int(configured)
+    default = CAMERA_WORKERS if cfg.obs.cameras else 1
+    return default if at_most is None else max(1, min(default, at_most))
 
 
 def policy_kind(cfg: DictConfig) -> str:
@@ -253,8 +266,11 @@ def run(
     train_cfg = TrainConfig(
         **{k: v for k, v in OmegaConf.to_container(cfg.train).items() if k in TRAIN_KEYS}
     )
-    eval_options = OmegaConf.to_container(cfg.eval).items()
-    eval_cfg = EvalConfig(**{k: v for k, v in eval_options if k in EVAL_KEYS and v is not None})
+    eval_options = OmegaConf.to_container(cfg.eval)
+    eval_options["workers"] = workers(cfg, eval_options.get("workers"), eval_options["episodes"])
+    eval_cfg = EvalConfig(
+        **{k: v for k, v in eval_options.items() if k in EVAL_KEYS and v is not None}
+    )
     if eval_cfg.episodes < dist.world_size:
         raise ValueError(
             f"eval.episodes={eval_cfg.episodes} is fewer than the {dist.world_size} processes"

@@ -15,7 +15,7 @@ data:
   n_demos: 100
   cache_dir: ${oc.env:RCP_DEMO_CACHE,${hydra:runtime.cwd}/outputs/demos}
   valid_fraction: 0.1
-  workers: 1          # processes for demo collection
+  workers: null       # processes for demo collection; null: 2 with cameras, 1 without
   seed: 0             # demo seeds start here; evaluation seeds never reach them
 
 train:
@@ -44,7 +44,7 @@ eval:
   execution: ensemble # ensemble (ACT temporal ensembling) | open_loop | receding
   decay: 0.01         # paper: temporal-ensembling decay m = 0.01
   replan_every: 8     # receding horizon: replan after this many executed steps
-  workers: 1
+  workers: null       # evaluation processes; null: 2 with cameras, 1 without
   horizon: null       # steps before an evaluation episode is truncated; null: env.horizon
   video: false        # with a camera (obs=rgb): save the first video_episodes episodes as mp4
   video_episodes: 3
