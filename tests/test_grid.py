@@ -166,3 +166,12 @@ def test_the_grid_command_runs_a_real_cell_and_reuses_it(tmp_path):
     assert (tmp_path / "runs" / "tiny" / "Lift_rcp_seed0" / "cell.log").is_file()
     again = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert again.returncode == 0 and "reused" in again.stdout
+
+
+def test_two_grid_processes_on_one_summary_keep_each_others_cells(tmp_path):
+    rcp = make_grid(tmp_path, FakeRecipe(tmp_path))
+    act = make_grid(tmp_path, FakeRecipe(tmp_path))  # loaded the summary before rcp's cell
+    rcp.run(cells(["Lift"], ["rcp"], [0]), log=lambda _: None)
+    act.run(cells(["Lift"], ["act"], [0]), log=lambda _: None)
+    saved = json.loads((tmp_path / "docs" / "grid.json").read_text())
+    assert sorted(c["name"] for c in saved["cells"]) == ["Lift_act_seed0", "Lift_rcp_seed0"]

@@ -230,6 +230,11 @@ class Grid:
         }
 
     def write_summary(self) -> None:
+        """Rewrite the summary files; cells another grid process added to them are kept."""
+        if self.summary_path.is_file():
+            saved = json.loads(self.summary_path.read_text())
+            for record in saved.get("cells", []):
+                self.records.setdefault(record["name"], record)
         summary = self.summary()
         write_atomic(self.summary_path, json.dumps(summary, indent=2) + "\n")
         write_atomic(self.summary_path.with_suffix(".md"), summary_markdown(summary))
