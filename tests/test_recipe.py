@@ -384,3 +384,33 @@ def test_camera_runs_collect_and_evaluate_with_workers_by_default():
     assert workers(state, state.data.workers) == 1
     assert workers(rgb, rgb.data.workers) == 2 and workers(rgb, None, at_most=1) == 1
     assert workers(rgb, 3) == 3  # what the user sets wins
+
+
+def test_runs_that_need_the_same_demos_collect_them_once(tmp_path, monkeypatch):
+    import threading
+    import time
+
+    from hydra import compose, initialize_config_dir
+
+    from rcp_modules.train import recipe
+
+    calls = []
+
+    def slow_collect(config):
+        calls.append(config.out)
+        time.sleep(0.5)
+        Path(config.out).write_bytes(b"demos")
+
+    monkeypatch.setattr(recipe, "collect", slow_collect)
+    with initialize_config_dir(str(ROOT / "recipes" / "config"), version_base=None):
+        cfg = compose("bc_rcp", [f"data.cache_dir={tmp_path}"])
+    paths = []
+    runs = [
+        threading.Thread(target=lambda: paths.append(recipe.ensure_demos(cfg, False)))
+        for _ in range(3)
+    ]
+    for run in runs:
+        run.start()
+    for run in runs:
+        run.join()
+    assert len(calls) == 1 and len(set(paths)) == 1 and paths[0].read_bytes() == b"demos"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import fcntl
 import json
 import random
 import time
@@ -104,26 +105,36 @@ def demo_file(cfg: DictConfig) -> Path:
 
 
 def ensure_demos(cfg: DictConfig, progress: bool) -> Path:
+    """The run's demo file, collected first when it is not cached.
+
+    Runs that need the same demos at the same time (the grid's cells, say) collect them once:
+    the first holds a lock file beside the cache entry, the others wait for it.
+    """
     path = demo_file(cfg)
     if cfg.data.path and not path.is_file():
         raise FileNotFoundError(f"data.path={path} does not exist")
-    if not path.is_file():
-        collect(
-            CollectConfig(
-                env=cfg.env.name,
-                n=cfg.data.n_demos,
-                out=str(path),
-                robot=cfg.env.robot,
-                action_space=cfg.env.action_space,
-                cameras=list(cfg.obs.cameras),
-                image_size=cfg.obs.image_size,
-                seed=cfg.data.seed,
-                workers=workers(cfg, cfg.data.workers),
-                horizon=cfg.env.horizon,
-                valid_fraction=cfg.data.valid_fraction,
-                progress=progress,
+    if path.is_file():
+        return path
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(path.name + ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not path.is_file():
+            collect(
+                CollectConfig(
+                    env=cfg.env.name,
+                    n=cfg.data.n_demos,
+                    out=str(path),
+                    robot=cfg.env.robot,
+                    action_space=cfg.env.action_space,
+                    cameras=list(cfg.obs.cameras),
+                    image_size=cfg.obs.image_size,
+                    seed=cfg.data.seed,
+                    workers=workers(cfg, cfg.data.workers),
+                    horizon=cfg.env.horizon,
+                    valid_fraction=cfg.data.valid_fraction,
+                    progress=progress,
+                )
             )
-        )
     return path
 
 
