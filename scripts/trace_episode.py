@@ -1,0 +1,65 @@
+"""Print one evaluation episode of a trained run step by step: where the policy goes and stays.
+
+    python scripts/trace_episode.py outputs/success/Stack_rcp_seed0/checkpoint.pt --seed 1000004
+        [--every 20] [--keys robot0_eef_pos cubeA_pos cubeB_pos]
+
+Runs the checkpoint's policy with the run's execution (temporal ensembling by default) in the
+run's env on one seed, as the recipe's evaluation does, and prints every ``--every``-th step:
+the chosen observations (default: the end-effector, each object's position), the gripper's
+opening and the executed gripper command.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import torch
+from omegaconf import OmegaConf
+
+from rcp_modules.envs import RobosuiteEnv
+from rcp_modules.keys import ACTION, OBSERVATION
+from rcp_modules.train.evaluation import EvalConfig, executor
+from rcp_modules.train.recipe import env_kwargs
+from rcp_modules.train.trainer import load_policy, make_actor
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("checkpoint")
+    parser.add_argument("--seed", type=int, required=True)
+    parser.add_argument("--every", type=int, default=20)
+    parser.add_argument("--keys", nargs="+", default=None, help="observations to print")
+    args = parser.parse_args()
+    policy, payload = load_policy(args.checkpoint)
+    cfg = OmegaConf.create(payload["config"])
+    options = {k: v for k, v in payload["config"]["eval"].items() if v is not None}
+    evaluation = EvalConfig(
+        **{k: v for k, v in options.items() if k in EvalConfig.__dataclass_fields__}
+    )
+    actor = executor(
+        make_actor(policy),
+        evaluation.execution,
+        policy.horizon,
+        evaluation.decay,
+        evaluation.replan_every,
+    )
+    env = RobosuiteEnv(**env_kwargs(cfg, evaluation=True))
+    env.set_seed(args.seed)
+    with torch.inference_mode():
+        rollout = env.rollout(env.horizon, actor, break_when_any_done=True)
+    obs = rollout[OBSERVATION]
+    objects = [o.name for o in env.robosuite_env.model.mujoco_objects]
+    keys = args.keys or ["robot0_eef_pos", *(f"{o}_pos" for o in objects if f"{o}_pos" in obs)]
+    success = bool(rollout["next", "success"].any())
+    print(f"seed {args.seed}: {'success' if success else 'failure'} after {len(rollout)} steps")
+    for t in range(0, len(rollout), args.every):
+        values = " ".join(
+            f"{k} [{', '.join(f'{v:+.3f}' for v in obs[k][t].tolist())}]" for k in keys
+        )
+        gripper = obs["robot0_gripper_qpos"][t, 0].item()
+        print(f"{t:4d} {values} gripper {gripper:.3f} command {rollout[ACTION][t, -1].item():+.2f}")
+    env.close()
+
+
+if __name__ == "__main__":
+    main()
