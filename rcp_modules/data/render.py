@@ -45,7 +45,9 @@ from rcp_modules.data.robomimic import (
     DatasetError,
     Episode,
     RobomimicWriter,
+    dataset_error,
     demo_names,
+    from_file_layout,
     read_dataset_env,
     read_env_args,
     read_masks,
@@ -53,7 +55,7 @@ from rcp_modules.data.robomimic import (
 )
 from rcp_modules.envs import RobosuiteEnv
 from rcp_modules.envs.robosuite_env import upright
-from rcp_modules.keys import IMAGE_SUFFIX, camera_name
+from rcp_modules.keys import camera_name
 
 CAMERAS = ("agentview", "robot0_eye_in_hand")
 """robomimic's image datasets' cameras."""
@@ -64,8 +66,8 @@ ATOL = 5e-3
 
 A state set with ``forward`` reproduces joint positions exactly, but robosuite reads body and
 site positions during a step before MuJoCo integrates the last substep, so stored positions lag
-their state by one substep (2 ms): up to 5e-4 in Lift's and 9e-4 in PickPlaceCan's scripted
-demos, 5e-3 at 2.5 m/s, faster than a Panda's hand moves. Another demo's state or scene is off by
+their state by one substep (2 ms): 5e-3 is a speed of 2.5 m/s, faster than a Panda's hand
+moves. Another demo's state or scene is off by
 centimetres.
 """
 USAGE = (
@@ -135,19 +137,9 @@ def rendered_env_args(env_args: Mapping[str, Any], cameras: Sequence[str], size:
     return {**env_args, "env_kwargs": kwargs}
 
 
-def _error(path, demo: str, key: str | None, problem: str) -> DatasetError:
-    where = f"demo {demo!r}" + (f", key {key!r}" if key else "")
-    return DatasetError(f"{path}: {where}: {problem}")
-
-
 def _stored_obs(group: h5py.Group) -> dict[str, np.ndarray]:
     """A demo's ``obs`` or ``next_obs`` by robosuite's names, images ``[T, 3, H, W]``."""
-    return {
-        env_obs_name(key): np.moveaxis(value[()], -1, -3)
-        if key.endswith(IMAGE_SUFFIX)
-        else value[()]
-        for key, value in group.items()
-    }
+    return {env_obs_name(key): from_file_layout(key, value[()]) for key, value in group.items()}
 
 
 def read_demo(path: str | os.PathLike, name: str) -> Episode:
@@ -156,14 +148,18 @@ def read_demo(path: str | os.PathLike, name: str) -> Episode:
         group = f["data"][name]
         for key in ("obs", "actions", "states"):
             if key not in group:
-                raise _error(path, name, key, f"missing {key!r}: the demo cannot be re-simulated")
+                raise dataset_error(
+                    path, name, key, f"missing {key!r}: the demo cannot be re-simulated"
+                )
         model = group.attrs.get("model_file")
         if model is None:
-            raise _error(path, name, "model_file", "missing attribute: the scene cannot be rebuilt")
+            raise dataset_error(
+                path, name, "model_file", "missing attribute: the scene cannot be rebuilt"
+            )
         actions = group["actions"][()]  # [T, A]
         states = group["states"][()]  # [T, 1 + nq + nv]
         if states.ndim != 2 or len(states) != len(actions):
-            raise _error(
+            raise dataset_error(
                 path,
                 name,
                 "states",
@@ -199,7 +195,7 @@ def _checked_keys(path, demo: Episode, raw: Mapping, check_keys: Sequence[str]) 
     """The ``check_keys`` that the demo stores, validated against the env's observations."""
     keys = [env_obs_name(k) for k in check_keys if env_obs_name(k) in demo.obs]
     if check_keys and not keys:
-        raise _error(
+        raise dataset_error(
             path,
             demo.name,
             None,
@@ -214,7 +210,7 @@ def _checked_keys(path, demo: Episode, raw: Mapping, check_keys: Sequence[str]) 
                 if key not in raw
                 else f"the env gives shape {list(simulated)}, the file {list(stored)}"
             )
-            raise _error(path, demo.name, f"obs/{file_obs_name(key)}", problem)
+            raise dataset_error(path, demo.name, f"obs/{file_obs_name(key)}", problem)
     return keys
 
 
@@ -242,7 +238,7 @@ def render_demo(
     demo = read_demo(path, name)
     missing = [c for c in env.cameras if c not in model_cameras(demo.model_file)]
     if missing:
-        raise _error(
+        raise dataset_error(
             path,
             name,
             "model_file",
@@ -251,7 +247,7 @@ def render_demo(
     reset_to_model(env, demo.model_file)
     width = len(env.get_state())
     if demo.states.shape[1] != width:
-        raise _error(
+        raise dataset_error(
             path,
             name,
             "states",
@@ -269,7 +265,7 @@ def render_demo(
         for key in keys:
             error = float(np.abs(np.asarray(raw[key], np.float64) - demo.obs[key][t]).max())
             if not error <= atol:
-                raise _error(
+                raise dataset_error(
                     path,
                     name,
                     f"obs/{file_obs_name(key)}",

@@ -60,7 +60,8 @@ def _to_file_layout(name: str, value: np.ndarray) -> np.ndarray:
     )
 
 
-def _from_file_layout(name: str, value: np.ndarray) -> np.ndarray:
+def from_file_layout(name: str, value: np.ndarray) -> np.ndarray:
+    """An array as stored to the data contract's layout (images ``[..., 3, H, W]``)."""
     return (
         np.ascontiguousarray(np.moveaxis(value, -1, -3)) if name.endswith(IMAGE_SUFFIX) else value
     )
@@ -166,7 +167,7 @@ class RobomimicWriter:
             self.abort()
 
 
-def _fail(path, demo: str | None, key: str | None, problem: str) -> DatasetError:
+def dataset_error(path, demo: str | None, key: str | None, problem: str) -> DatasetError:
     where = ", ".join(
         p for p in (f"demo {demo!r}" if demo else "", f"key {key!r}" if key else "") if p
     )
@@ -181,12 +182,14 @@ def _sorted_demos(names) -> list[str]:
 def _data_attr(path: str | os.PathLike, name: str) -> dict:
     with h5py.File(path, "r") as f:
         if "data" not in f:
-            raise _fail(path, None, "data", "missing group 'data'")
+            raise dataset_error(path, None, "data", "missing group 'data'")
         raw = f["data"].attrs.get(name)
         try:
             return json.loads(raw) if raw is not None else {}
         except json.JSONDecodeError as error:
-            raise _fail(path, None, f"data.attrs[{name!r}]", f"not JSON ({error})") from None
+            raise dataset_error(
+                path, None, f"data.attrs[{name!r}]", f"not JSON ({error})"
+            ) from None
 
 
 def read_env_args(path: str | os.PathLike) -> dict:
@@ -218,18 +221,18 @@ def read_dataset_env(path: str | os.PathLike) -> DatasetEnv | None:
     try:
         return dataset_env(env_args)
     except ValueError as error:
-        raise _fail(path, None, "env_args", str(error)) from None
+        raise dataset_error(path, None, "env_args", str(error)) from None
 
 
 def observation_names(path: str | os.PathLike) -> list[str]:
     """The observations of the file's first demo, by robosuite's names (``object-state``)."""
     names = demo_names(path)
     if not names:
-        raise _fail(path, None, "data", "no demos")
+        raise dataset_error(path, None, "data", "no demos")
     with h5py.File(path, "r") as f:
         group = f["data"][names[0]]
         if "obs" not in group:
-            raise _fail(path, names[0], "obs", "missing group 'obs'")
+            raise dataset_error(path, names[0], "obs", "missing group 'obs'")
         return sorted(env_obs_name(key) for key in group["obs"].keys())
 
 
@@ -237,11 +240,11 @@ def demo_names(path: str | os.PathLike, split: str | None = None) -> list[str]:
     """Demo names of the file, or of its ``mask/<split>`` (``"train"``, ``"valid"``)."""
     with h5py.File(path, "r") as f:
         if "data" not in f:
-            raise _fail(path, None, "data", "missing group 'data'")
+            raise dataset_error(path, None, "data", "missing group 'data'")
         if split is None:
             return _sorted_demos(f["data"].keys())
         if "mask" not in f or split not in f["mask"]:
-            raise _fail(path, None, f"mask/{split}", f"missing split 'mask/{split}'")
+            raise dataset_error(path, None, f"mask/{split}", f"missing split 'mask/{split}'")
         return [n.decode() if isinstance(n, bytes) else str(n) for n in f["mask"][split][()]]
 
 
@@ -279,7 +282,7 @@ def read_robomimic(
         data = f["data"]
         for name in names:
             if name not in data:
-                raise _fail(path, name, None, "listed in the mask but missing from 'data'")
+                raise dataset_error(path, name, None, "listed in the mask but missing from 'data'")
             episodes.append(
                 _read_demo(path, data[name], name, obs_keys, action_space_name, with_states)
             )
@@ -289,15 +292,17 @@ def read_robomimic(
 def _read_demo(path, group, name, obs_keys, action_space_name, with_states) -> Episode:
     for key in ("obs", "actions"):
         if key not in group:
-            raise _fail(
+            raise dataset_error(
                 path, name, key, f"missing {'group' if key == 'obs' else 'dataset'} {key!r}"
             )
     actions = np.asarray(group["actions"][()])
     if actions.dtype.kind not in "fiu":
-        raise _fail(path, name, "actions", f"expected a float array, got dtype {actions.dtype}")
+        raise dataset_error(
+            path, name, "actions", f"expected a float array, got dtype {actions.dtype}"
+        )
     actions = actions.astype(np.float32)
     if actions.ndim != 2 or len(actions) == 0:
-        raise _fail(
+        raise dataset_error(
             path,
             name,
             "actions",
@@ -306,10 +311,10 @@ def _read_demo(path, group, name, obs_keys, action_space_name, with_states) -> E
     n = len(actions)
     if not np.isfinite(actions).all():
         step = int(np.nonzero(~np.isfinite(actions).all(axis=1))[0][0])
-        raise _fail(path, name, "actions", f"NaN or inf at step {step}")
+        raise dataset_error(path, name, "actions", f"NaN or inf at step {step}")
     declared = group.attrs.get("num_samples")
     if declared is not None and int(declared) != n:
-        raise _fail(
+        raise dataset_error(
             path, name, "num_samples", f"attribute says {int(declared)} steps, 'actions' has {n}"
         )
     stored = {env_obs_name(key): key for key in group["obs"].keys()}  # env name -> file name
@@ -317,10 +322,10 @@ def _read_demo(path, group, name, obs_keys, action_space_name, with_states) -> E
     obs = {}
     for key in keys:
         if key in stored:
-            value = _from_file_layout(key, group["obs"][stored[key]][()])
+            value = from_file_layout(key, group["obs"][stored[key]][()])
             obs[key] = _checked(path, name, f"obs/{stored[key]}", value, n)
         elif not (key == ANCHOR_NAME and action_space_name is not None):
-            raise _fail(
+            raise dataset_error(
                 path,
                 name,
                 f"obs/{file_obs_name(key)}",
@@ -342,7 +347,7 @@ def _read_demo(path, group, name, obs_keys, action_space_name, with_states) -> E
     states = None
     if with_states:
         if "states" not in group:
-            raise _fail(path, name, "states", "missing dataset 'states'")
+            raise dataset_error(path, name, "states", "missing dataset 'states'")
         states = _checked(path, name, "states", group["states"][()], n, keep_precision=True)
     model = group.attrs.get("model_file")
     return Episode(
@@ -359,15 +364,15 @@ def _read_demo(path, group, name, obs_keys, action_space_name, with_states) -> E
 def _checked(path, demo, key, value, n, keep_precision: bool = False) -> np.ndarray:
     value = np.asarray(value)
     if key.endswith(IMAGE_SUFFIX) and value.dtype != np.uint8:
-        raise _fail(path, demo, key, f"expected uint8 images, got dtype {value.dtype}")
+        raise dataset_error(path, demo, key, f"expected uint8 images, got dtype {value.dtype}")
     if value.dtype.kind not in "fiub":
-        raise _fail(path, demo, key, f"expected a numeric array, got dtype {value.dtype}")
+        raise dataset_error(path, demo, key, f"expected a numeric array, got dtype {value.dtype}")
     if value.ndim == 0 or len(value) != n:
-        raise _fail(
+        raise dataset_error(
             path, demo, key, f"has {len(value) if value.ndim else 0} steps, 'actions' has {n}"
         )
     if value.dtype.kind == "f" and not np.isfinite(value).all():
-        raise _fail(path, demo, key, "contains NaN or inf")
+        raise dataset_error(path, demo, key, "contains NaN or inf")
     if value.dtype.kind == "f" and not keep_precision:
         value = value.astype(np.float32)
     return value
@@ -382,7 +387,7 @@ def derive_anchor(path, demo, obs_group, actions: np.ndarray, action_space_name:
         previous_gripper.append(gripper_state(command, previous_gripper[-1]))
     if action_space_name == "joint_position":
         if "robot0_joint_pos" not in obs_group:
-            raise _fail(
+            raise dataset_error(
                 path, demo, "obs/robot0_joint_pos", "needed to derive the joint-position anchor"
             )
         joints = obs_group["robot0_joint_pos"][()]

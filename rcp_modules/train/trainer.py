@@ -197,14 +197,14 @@ def load_backbone_weights(policy: RecursiveCascadePolicy | ACTPolicy, path: str 
     cameras = getattr(getattr(policy, "observation_encoder", None), "cameras", [])
     if not cameras:
         raise ValueError(f"train.backbone_weights={path}, but the policy has no camera")
+    # the trunk is resnet18's children without avgpool and fc: conv1, bn1, relu, maxpool, layer1..4
+    names = ["conv1", "bn1", "relu", "maxpool", "layer1", "layer2", "layer3", "layer4"]
+    trunk = {
+        f"{names.index(key.split('.')[0])}.{key.split('.', 1)[1]}": value
+        for key, value in state.items()
+        if key.split(".")[0] in names
+    }
     for camera in cameras:
-        # the trunk is resnet18's children without avgpool and fc: conv1, bn1, relu, maxpool, layer1..4
-        names = ["conv1", "bn1", "relu", "maxpool", "layer1", "layer2", "layer3", "layer4"]
-        trunk = {
-            f"{names.index(key.split('.')[0])}.{key.split('.', 1)[1]}": value
-            for key, value in state.items()
-            if key.split(".")[0] in names
-        }
         try:
             missing, unexpected = camera.backbone.load_state_dict(trunk, strict=False)
         except RuntimeError as error:  # shapes that differ
@@ -375,11 +375,11 @@ class Trainer:
     def train_step(self) -> tuple[TensorDict, torch.Tensor, torch.Tensor]:
         """One optimiser step on a sampled batch: the losses, their total and the gradient norm."""
         batch = self.train_buffer.sample().to(self.device)
-        with torch.autocast(
-            self.device.type, dtype=torch.bfloat16, enabled=self.config.precision == "bf16"
-        ):
+        bf16 = self.config.precision == "bf16"
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=bf16):
             losses = TensorDict(self.ddp(batch)) if self.ddp is not None else self.loss(batch)
-        losses = losses.float()
+        if bf16:
+            losses = losses.float()
         loss = total_loss(losses)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
