@@ -2,6 +2,7 @@
 
     python export/to_onnx.py --depth 2                                  # untrained small preset
     python export/to_onnx.py --depth 2 --preset base --obs rgb          # untrained, one camera
+    python export/to_onnx.py --horizon 100 --verify                     # untrained, 100 actions
     python export/to_onnx.py --checkpoint outputs/<run>/checkpoint.pt --depth 2 --verify
 
 Writes ``<out>.onnx`` and ``<out>.json`` (inputs, output, opset, parity, latency). ``--verify``
@@ -30,6 +31,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--preset", default="small", help="without --checkpoint: small|base|large")
     parser.add_argument("--obs", default="state", help="without --checkpoint: state|rgb|rgb224")
     parser.add_argument(
+        "--horizon", type=int, help="without --checkpoint: actions per chunk (model.horizon)"
+    )
+    parser.add_argument(
         "--env", default="Lift", help="without --checkpoint: the observation layout"
     )
     parser.add_argument(
@@ -45,12 +49,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
-def recipe_config(env: str, preset: str, obs: str):
-    """The recipe's configuration for an env/preset/obs choice (the same files bc_rcp.py reads)."""
+def recipe_config(env: str, preset: str, obs: str, horizon: int | None = None):
+    """The recipe's configuration for an env/preset/obs/horizon choice (the files bc_rcp.py reads)."""
     from hydra import compose, initialize_config_dir
 
+    overrides = [f"env={env}", f"model={preset}", f"obs={obs}"]
+    if horizon is not None:
+        overrides.append(f"model.horizon={horizon}")
     with initialize_config_dir(str(CONFIG_DIR), version_base=None):
-        return compose("bc_rcp", [f"env={env}", f"model={preset}", f"obs={obs}"])
+        return compose("bc_rcp", overrides)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -64,6 +71,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.checkpoint:
+        if args.horizon is not None:
+            raise ValueError("--horizon is for untrained exports: a checkpoint has its own")
         policy, payload = load_policy(args.checkpoint)
         if "config" not in payload:
             raise ValueError(f"{args.checkpoint}: no recipe config in the checkpoint")
@@ -72,10 +81,12 @@ def main(argv: list[str] | None = None) -> int:
     else:
         from rcp_modules.train.recipe import untrained_spec
 
-        cfg = recipe_config(args.env, args.preset, args.obs)
+        cfg = recipe_config(args.env, args.preset, args.obs, args.horizon)
         policy = untrained_spec(cfg).build().eval()
+        horizon = "" if args.horizon is None else f"_h{args.horizon}"
         default_out = (
-            Path("outputs/onnx") / f"rcp_{args.preset}_{args.obs}_{args.env}_depth{{depth}}.onnx"
+            Path("outputs/onnx")
+            / f"rcp_{args.preset}_{args.obs}_{args.env}{horizon}_depth{{depth}}.onnx"
         )
     depth = policy.config.depth if args.depth is None else args.depth
     policy._check_depth(depth)

@@ -46,7 +46,7 @@ def cascade_levels(policy, cfg, data: Path, step: int, path: Path) -> None:
     for ax, (dim, name) in zip(axes, DIMENSIONS.items(), strict=True):
         ax.plot(range(len(demo)), demo[:, dim], color="0.6", lw=3, label="demo actions")
         for level, waypoints in enumerate(levels):
-            steps = policy.tree.output_indices(level).flatten()
+            steps = policy.tree.timesteps(level)
             style = {"marker": "o", "ms": 9, "ls": ""} if level == 0 else {"marker": ".", "lw": 1}
             ax.plot(steps, waypoints[0, :, dim], label=f"level {level}", **style)
         ax.set_title(name)

@@ -93,9 +93,9 @@ def test_batch_dimensions_disagree(actor):
         actor.module(td["observation"]["anchor"], td["observation"]["object-state"])
 
 
-def test_horizon_not_power_of_k():
-    with pytest.raises(ValueError, match=r"power of k=4.*horizon=12"):
-        CascadeTree.from_horizon(12, 4)
+def test_horizon_below_two():
+    with pytest.raises(ValueError, match=r"horizon must be an integer >= 2.*got 1"):
+        CascadeTree.from_horizon(1, 4)
 
 
 @pytest.mark.parametrize(

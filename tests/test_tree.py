@@ -63,9 +63,16 @@ def test_from_horizon(horizon, k, depth):
     assert CascadeTree.from_horizon(horizon, k) == CascadeTree(k, depth)
 
 
-@pytest.mark.parametrize(("horizon", "k"), [(10, 4), (1, 4), (0, 4), (32, 4), (12, 3)])
-def test_horizon_not_power_of_k(horizon, k):
-    with pytest.raises(ValueError, match=f"power of k={k}.*horizon={horizon}"):
+@pytest.mark.parametrize(("horizon", "k", "depth"), [(10, 4, 2), (32, 4, 3), (12, 3, 3), (5, 2, 3)])
+def test_from_horizon_not_power_of_k(horizon, k, depth):
+    """Any horizon: the tree of depth ceil(log_k H), cut to H (tests/test_any_horizon.py)."""
+    tree = CascadeTree.from_horizon(horizon, k)
+    assert (tree.k, tree.depth, tree.horizon) == (k, depth, horizon)
+
+
+@pytest.mark.parametrize(("horizon", "k"), [(1, 4), (0, 4), (-3, 2)])
+def test_horizon_below_two(horizon, k):
+    with pytest.raises(ValueError, match=rf"horizon must be an integer >= 2.*got {horizon}"):
         CascadeTree.from_horizon(horizon, k)
 
 

@@ -2,8 +2,10 @@
 
 The graph holds the whole policy (normalisation, observation encoder, the cascade unrolled to
 ``depth``): raw observations in, named after their TensorDict keys (``flat_name``) with a
-dynamic batch axis, raw ``action_chunk`` ``[B, k**depth, A]`` out. Below the model's depth the
-output holds the coarse anchors of that level, at the timesteps ``tree.output_indices``.
+dynamic batch axis, raw ``action_chunk`` ``[B, H, A]`` out. Below the model's depth the output
+holds the coarse anchors of that level, at the timesteps ``tree.timesteps``. Every shape in
+the graph is static but the batch: a horizon that is not ``k**L`` cuts each level to the
+segments inside it, fixed numbers per depth.
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ class FixedDepthCascade(nn.Module):
         self.depth = depth
 
     def forward(self, *inputs: Tensor) -> Tensor:
-        return self.policy(*inputs, depth=self.depth)  # [B, k**depth, A]
+        return self.policy(*inputs, depth=self.depth)  # [B, len(output_timesteps), A]
 
 
 def random_observations(
@@ -68,7 +70,7 @@ def random_observations(
 
 def output_timesteps(policy: RecursiveCascadePolicy, depth: int) -> list[int]:
     """The action step (0 = now) of each row of a depth-``depth`` chunk."""
-    return policy.tree.output_indices(depth - 1).flatten().tolist()
+    return policy.tree.timesteps(depth - 1).tolist()
 
 
 def graph_metadata(policy: RecursiveCascadePolicy, depth: int) -> dict[str, Any]:
@@ -182,7 +184,7 @@ def export_record(
         "inputs": session_inputs,
         "output": {
             "name": flat_name(ACTION_CHUNK),
-            "shape": [BATCH_AXIS, policy.config.k**depth, policy.action_dim],
+            "shape": [BATCH_AXIS, len(output_timesteps(policy, depth)), policy.action_dim],
             "dtype": "float32",
         },
         "opset": OPSET,

@@ -33,7 +33,7 @@ def session_options(threads: int | None = None):
 
 
 class OnnxPolicy(TensorDictModuleBase):
-    """Raw observations from a TensorDict to ``"action_chunk"`` ``[..., k**depth, A]``.
+    """Raw observations from a TensorDict to ``"action_chunk"`` ``[..., H, A]``.
 
     Same keys as :class:`~rcp_modules.policy.cascade.CascadeActor`, so the executors
     (:class:`~rcp_modules.policy.execution.TemporalEnsembleActor`, ``chunk_executor``) wrap it alike.
@@ -79,7 +79,7 @@ class OnnxPolicy(TensorDictModuleBase):
 
     @property
     def horizon(self) -> int:
-        """Rows of the output chunk (``k**depth``)."""
+        """Rows of the output chunk (the horizon, or the coarse anchors below full depth)."""
         return self.session.get_outputs()[0].shape[1]
 
     @property
@@ -104,7 +104,7 @@ class OnnxPolicy(TensorDictModuleBase):
         ]
 
     def run(self, *arrays: np.ndarray) -> np.ndarray:
-        """The chunk ``[B, k**depth, A]`` for numpy inputs ``[B, ...]`` ordered as ``in_keys``."""
+        """The chunk ``[B, H, A]`` for numpy inputs ``[B, ...]`` ordered as ``in_keys``."""
         if len(arrays) != len(self._names):
             raise ValueError(
                 f"expected {len(self._names)} inputs {self.in_keys}, got {len(arrays)}"
@@ -131,7 +131,7 @@ class OnnxPolicy(TensorDictModuleBase):
             x.detach().cpu().reshape(-1, *self.input_shapes[key][0]).numpy()
             for key, x in zip(self.in_keys, inputs, strict=True)
         ]
-        chunk = torch.from_numpy(self.run(*arrays))  # [B, k**depth, A]
+        chunk = torch.from_numpy(self.run(*arrays))  # [B, H, A]
         device = inputs[0].device
         tensordict.set(self.out_keys[0], chunk.reshape(*batch, *chunk.shape[1:]).to(device))
         return tensordict

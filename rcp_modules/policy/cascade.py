@@ -18,12 +18,12 @@ from rcp_modules.policy.generator import RecursiveGenerator
 from rcp_modules.policy.layers import KeyValue
 from rcp_modules.policy.normalize import Stats, ZScore, set_stats
 from rcp_modules.policy.presets import RCPConfig
-from rcp_modules.policy.tree import CascadeTree, split_segments
+from rcp_modules.policy.tree import CascadeTree
 from rcp_modules.policy.validation import check_batch, check_input, missing_keys_error
 
 
 class RecursiveCascadePolicy(nn.Module):
-    """Raw observations in, raw ``action_chunk`` ``[..., k**depth, A]`` out.
+    """Raw observations in, raw ``action_chunk`` ``[..., H, A]`` out (``H = config.horizon``).
 
     Holds the observation encoder ``E_phi``, waypoint encoder ``P_psi``, generator ``G_theta``,
     latent aggregator and waypoint decoder ``D_psi``, and the z-score statistics of every
@@ -53,7 +53,7 @@ class RecursiveCascadePolicy(nn.Module):
                 )
             state_shapes = {anchor_key: action_dim, **state_shapes}
         self.config = config
-        self.tree = CascadeTree(config.k, config.depth)
+        self.tree = CascadeTree(config.k, config.depth, config.horizon)
         self.action_dim = action_dim
         self.anchor_key = anchor_key
         d = config.embed_dim
@@ -104,7 +104,7 @@ class RecursiveCascadePolicy(nn.Module):
 
     @property
     def horizon(self) -> int:
-        """Actions per full-depth chunk, ``k**depth``."""
+        """Actions per full-depth chunk, ``config.horizon`` (``k**depth`` unless set)."""
         return self.tree.horizon
 
     @property
@@ -159,8 +159,10 @@ class RecursiveCascadePolicy(nn.Module):
     def unroll(self, memory: Tensor, anchor: Tensor, depth: int | None = None) -> list[Tensor]:
         """Run the cascade from the z-scored anchor ``[B, A]``; z-scored waypoints of every level.
 
-        Level ``l`` gives ``[B, k**l, k, A]``; the children of a level start at its predictions.
-        The observation keys/values are projected once and shared by every level.
+        Level ``l`` gives ``[B, N, k, A]`` for its ``N = tree.num_segments(l)`` segments (``k**l``
+        in a full tree), at the steps ``tree.output_indices(l)``; the children of a level start
+        at its predictions. The observation keys/values are projected once and shared by every
+        level.
         """
         depth = self._check_depth(depth)
         k = self.config.k
@@ -176,8 +178,8 @@ class RecursiveCascadePolicy(nn.Module):
             )
             levels.append(waypoints)
             if not last:
-                starts, ends, end_is_open = split_segments(waypoints, ends, end_is_open)
-                latents = aggregated.repeat_interleave(k, dim=1)  # [B, N*k, D]
+                starts, ends, end_is_open = self.tree.children(level, waypoints, ends)
+                latents = aggregated.repeat_interleave(k, dim=1)[:, : starts.shape[1]]  # [B, N', D]
         return levels
 
     def _check_depth(self, depth: int | None) -> int:
@@ -212,20 +214,27 @@ class RecursiveCascadePolicy(nn.Module):
         anchor = self.action_normalizer(anchor.reshape(-1, self.action_dim))  # [B, A]
         return memory, anchor, batch
 
+    def level_actions(self, level: int, waypoints: Tensor) -> Tensor:
+        """Raw waypoints of ``level`` inside the horizon, ``[B, n, A]`` at ``tree.timesteps(level)``,
+        from its z-scored outputs ``[B, N, k, A]``."""
+        n = self.tree.timesteps(level).numel()
+        return self.action_normalizer.inverse(waypoints.flatten(1, 2)[:, :n])
+
     def levels(self, *inputs: Tensor) -> list[Tensor]:
-        """Raw waypoints of every level for inputs ``[B, ...]``: level ``l`` is
-        ``[B, k**(l+1), A]`` at the action steps ``tree.output_indices(l)`` (the last is the chunk)."""
+        """Raw waypoints of every level for inputs ``[B, ...]``: level ``l`` is ``[B, n, A]`` at the
+        action steps ``tree.timesteps(l)`` (``k**(l+1)`` of them in a full tree; the last is the chunk)."""
         memory, anchor, _ = self.prepare(*inputs)
         return [
-            self.action_normalizer.inverse(waypoints.flatten(1, 2))
-            for waypoints in self.unroll(memory, anchor)
+            self.level_actions(level, waypoints)
+            for level, waypoints in enumerate(self.unroll(memory, anchor))
         ]
 
     def forward(self, *inputs: Tensor, depth: int | None = None) -> Tensor:
-        """Raw action chunk ``[..., k**depth, A]``; below full depth, the coarse anchors of that level."""
+        """Raw action chunk ``[..., H, A]``; below full depth, the coarse anchors of that level
+        (``[..., n, A]`` at the steps ``tree.timesteps(depth - 1)``)."""
         memory, anchor, batch = self.prepare(*inputs)
-        waypoints = self.unroll(memory, anchor, depth)[-1]  # [B, N, k, A]
-        chunk = self.action_normalizer.inverse(waypoints.flatten(1, 2))  # [B, k**depth, A]
+        waypoints = self.unroll(memory, anchor, depth)  # per level [B, N, k, A]
+        chunk = self.level_actions(len(waypoints) - 1, waypoints[-1])  # [B, H, A] at full depth
         return chunk.reshape(*batch, *chunk.shape[1:])
 
 
@@ -255,7 +264,7 @@ class CascadeActor(ChunkActor):
     """TorchRL actor around :class:`RecursiveCascadePolicy`.
 
     ``in_keys``: the policy's observation keys (low-dimensional entries, camera images, the
-    anchor); ``out_keys``: ``["action_chunk"]`` ``[..., k**L, A]`` in env units. Wrap it in
+    anchor); ``out_keys``: ``["action_chunk"]`` ``[..., H, A]`` in env units. Wrap it in
     :class:`torchrl.modules.MultiStepActorWrapper` to execute chunks in an env.
     """
 

@@ -46,9 +46,10 @@ class RCPLoss(LossModule):
       parent's predictions and latents, and sums the per-level L1 with ``level_weights``
       (default ``1/L`` each). Writes ``"loss_cascade"`` and, detached, ``"l1_level{l}"``.
 
-    Waypoints marked in ``action_is_pad`` (when present) are left out of every L1 term.
+    Waypoints marked in ``action_is_pad`` (when present), and outputs past the horizon (a
+    horizon that is not ``k**L``), are left out of every L1 term.
 
-    Reads the actor's observation keys and the expert ``"action_chunk"`` ``[B, k**L, A]`` in
+    Reads the actor's observation keys and the expert ``"action_chunk"`` ``[B, H, A]`` in
     env units (``set_keys`` renames ``action_chunk`` and ``action_is_pad``).
     """
 
@@ -126,7 +127,7 @@ class RCPLoss(LossModule):
         if chunk.shape[1:] != (horizon, action_dim):
             raise ValueError(
                 f"{self.tensor_keys.action_chunk!r}: expected shape [B, {horizon}, {action_dim}] "
-                f"(horizon k**L = {policy.config.k}**{policy.config.depth}), got {list(chunk.shape)}"
+                f"(the policy's horizon {horizon}), got {list(chunk.shape)}"
             )
         pad = td.get(self.tensor_keys.action_is_pad, None)
         valid = (
@@ -154,7 +155,8 @@ class RCPLoss(LossModule):
         m = self.segments_per_sample
         rows = torch.multinomial(table.weight, b * m, replacement=True).view(b, m)  # [B, m]
         level = table.level[rows].to(device)
-        outputs = table.outputs[rows].to(device)  # [B, m, k]
+        outputs = table.outputs[rows].to(device).clamp_max(horizon - 1)  # [B, m, k]
+        inside = table.inside[rows].to(device)  # [B, m, k]
         start_index = table.start[rows].to(device)
         end_index = table.end[rows].to(device).clamp_max(horizon - 1)
         end_is_open = table.end_is_open[rows].to(device)
@@ -167,7 +169,9 @@ class RCPLoss(LossModule):
             memory_kv, level, starts, ends, end_is_open | dropped, None, aggregate=False
         )
         return masked_l1(
-            predicted, gather_waypoints(actions, outputs), gather_waypoints(valid, outputs)
+            predicted,
+            gather_waypoints(actions, outputs),
+            gather_waypoints(valid, outputs) & inside,
         )
 
     def _cascade_loss(
@@ -177,8 +181,10 @@ class RCPLoss(LossModule):
         out = {}
         total = actions.new_zeros(())
         for level, predicted in enumerate(self.policy.unroll(memory, anchor)):
-            index = tree.output_indices(level).to(actions.device)  # [k**l, k]
-            l1 = masked_l1(predicted, actions[:, index], valid[:, index])
+            index = tree.output_indices(level).to(actions.device)  # [N, k]
+            inside = tree.output_inside(level).to(actions.device)  # [N, k]
+            index = index.clamp_max(tree.horizon - 1)
+            l1 = masked_l1(predicted, actions[:, index], valid[:, index] & inside)
             total = total + self.level_weights[level] * l1
             out[f"l1_level{level}"] = l1.detach()
         return TensorDict({"loss_cascade": total, **out})

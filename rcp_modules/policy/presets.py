@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, fields
 from typing import Any, ClassVar, TypeVar
 
+from rcp_modules.policy.tree import tree_depth
+
 C = TypeVar("C")
+DEFAULT_DEPTH = 2
 
 
 def check_fields(config: Any, checks: dict[str, tuple[bool, str]]) -> None:
@@ -19,12 +22,18 @@ def check_fields(config: Any, checks: dict[str, tuple[bool, str]]) -> None:
 
 @dataclass(frozen=True)
 class RCPConfig:
-    """Architecture of a Recursive Cascade Policy; the observation and action shapes come separately."""
+    """Architecture of a Recursive Cascade Policy; the observation and action shapes come separately.
+
+    ``depth`` and ``horizon`` state one fact, give either: ``horizon`` (actions per chunk, any
+    integer >= 2) sets the tree depth ``ceil(log_k horizon)``; without it the horizon is
+    ``k**depth`` (depth 2 when neither is given). After construction both are set.
+    """
 
     policy: ClassVar[str] = "rcp"
 
     k: int = 4
-    depth: int = 2
+    depth: int | None = None
+    horizon: int | None = None
     embed_dim: int = 256
     num_heads: int = 8
     num_blocks: int = 6
@@ -42,8 +51,15 @@ class RCPConfig:
         check_fields(
             self,
             {
-                "k": (self.k >= 2, "an integer >= 2"),
-                "depth": (self.depth >= 1, "an integer >= 1"),
+                "k": (isinstance(self.k, int) and self.k >= 2, "an integer >= 2"),
+                "depth": (
+                    self.depth is None or (isinstance(self.depth, int) and self.depth >= 1),
+                    "None or an integer >= 1",
+                ),
+                "horizon": (
+                    self.horizon is None or (isinstance(self.horizon, int) and self.horizon >= 2),
+                    "None or an integer >= 2 (actions per chunk)",
+                ),
                 "embed_dim": (
                     self.embed_dim >= 4 and self.embed_dim % 4 == 0,
                     "a positive multiple of 4",
@@ -63,10 +79,23 @@ class RCPConfig:
                 "image_crop": (self.image_crop is None or self.image_crop >= 1, "None or >= 1"),
             },
         )
-
-    @property
-    def horizon(self) -> int:
-        return self.k**self.depth
+        if self.horizon is None:
+            depth = DEFAULT_DEPTH if self.depth is None else self.depth
+            object.__setattr__(self, "depth", depth)
+            object.__setattr__(self, "horizon", self.k**depth)
+            return
+        depth = tree_depth(self.horizon, self.k)
+        check_fields(
+            self,
+            {
+                "depth": (
+                    self.depth in (None, depth),
+                    f"{depth} for horizon={self.horizon} with k={self.k} "
+                    "(k**(depth-1) < horizon <= k**depth), or None to derive it",
+                )
+            },
+        )
+        object.__setattr__(self, "depth", depth)
 
     @property
     def ffn_dim(self) -> int:
@@ -99,9 +128,12 @@ def from_preset(
         raise ValueError(
             f"unknown {config_class.__name__} fields {unknown}; valid fields are {sorted(valid)}"
         )
-    return replace(config_class(**presets[name]), **overrides)
+    return config_class(**{**presets[name], **overrides})
 
 
 def preset(name: str, **overrides: Any) -> RCPConfig:
-    """The named preset of Table A.1 with any field overridden, e.g. ``preset("small", depth=3)``."""
+    """The named preset of Table A.1 with any field overridden, e.g. ``preset("small", depth=3)``;
+    a ``horizon`` replaces the preset's depth: ``preset("small", horizon=100)`` has depth 4."""
+    if "horizon" in overrides:
+        overrides.setdefault("depth", None)
     return from_preset(RCPConfig, PRESETS, name, overrides, "preset")

@@ -199,9 +199,18 @@ def env_kwargs(cfg: DictConfig, evaluation: bool = False) -> dict[str, Any]:
 
 
 def model_config(cfg: DictConfig) -> RCPConfig | ACTConfig:
-    """The run's architecture: ``model.policy`` (``rcp``, the default, or ``act``) at ``model.preset``."""
+    """The run's architecture: ``model.policy`` (``rcp``, the default, or ``act``) at ``model.preset``,
+    with ``model.horizon`` (actions per chunk; ACT's ``chunk_size``) when set."""
     overrides = OmegaConf.to_container(cfg.model.overrides)
-    if policy_kind(cfg) == "act":
+    act = policy_kind(cfg) == "act"
+    if cfg.model.get("horizon") is not None:
+        field = "chunk_size" if act else "horizon"
+        if overrides.setdefault(field, cfg.model.horizon) != cfg.model.horizon:
+            raise ValueError(
+                f"model.horizon={cfg.model.horizon} and model.overrides.{field}="
+                f"{overrides[field]} disagree: give one"
+            )
+    if act:
         return act_preset(cfg.model.preset, **overrides)
     if cfg.obs.cameras and cfg.obs.get("crop") is not None:
         if not 1 <= cfg.obs.crop <= cfg.obs.image_size:

@@ -1,2 +1,3 @@
 preset: base            # paper Table A.1
+horizon: null           # actions per chunk, any integer >= 2; null: the preset's k**depth
 overrides: {}         # any RCPConfig field, e.g. +model.overrides.dropout=0.0
