@@ -1,13 +1,14 @@
 """Training throughput on Lift: steps/s per preset, observation set and precision, with loss curves.
 
     python benchmarks/train_throughput.py [--steps 100] [--presets small base] [--obs state rgb]
-        [--precisions fp32 bf16] [--out docs/results/train_throughput]
+        [--trunks resnet18 conv] [--precisions fp32 bf16] [--out docs/results/train_throughput]
 
 Uses the recipe's defaults (batch 64, AdamW, segment/cascade draw with ratio 0.8, grad-norm
 clipping; for rgb the recipe's cameras, 84x84 with 76x76 crops) on scripted Lift demos (100
 state demos, or 20 with cameras, collected under ``outputs/demos`` when absent). Each
 (preset, obs) pair trains once per precision from the same seed and weights, so the loss
-curves compare bf16 autocast with fp32 on the same batches; ``--steps`` optimiser steps are
+curves compare bf16 autocast with fp32 on the same batches; camera settings run once per
+trunk (``--trunks``); ``--steps`` optimiser steps are
 timed after 10 warm-up steps with ``Trainer.train_step``. Prints a markdown table and writes
 ``OUT.json`` (rates and per-step losses) and ``OUT.png`` (the curves).
 """
@@ -26,7 +27,7 @@ from rcp_modules.benchmarking import machine
 from rcp_modules.data.buffer import load_windows, make_replay_buffer
 from rcp_modules.data.collect import CollectConfig, collect
 from rcp_modules.keys import ANCHOR_NAME, camera_name
-from rcp_modules.policy.presets import preset
+from rcp_modules.policy.presets import CAMERA_TRUNKS, preset
 from rcp_modules.train.trainer import (
     PRECISIONS,
     PolicySpec,
@@ -67,6 +68,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=100)
     parser.add_argument("--presets", nargs="+", default=["small", "base"])
     parser.add_argument("--obs", nargs="+", default=["state", "rgb"], choices=sorted(OBS))
+    parser.add_argument("--trunks", nargs="+", default=["resnet18", "conv"], choices=CAMERA_TRUNKS)
     parser.add_argument("--precisions", nargs="+", default=list(PRECISIONS), choices=PRECISIONS)
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "train_throughput")
     args = parser.parse_args()
@@ -75,15 +77,18 @@ def main() -> None:
         f"{TrainConfig().batch_size}; {args.steps} timed steps after 10 warm-up"
     )
     print(header + "\n")
-    print("| preset | obs | precision | params | steps/s | samples/s | s per 1000 steps |")
-    print("|---|---|---|---|---|---|---|")
+    print("| preset | obs | trunk | precision | params | steps/s | samples/s | s per 1000 steps |")
+    print("|---|---|---|---|---|---|---|---|")
     rows = []
     for obs in args.obs:
         cfg = OBS[obs]
         state = PROPRIO + (["object-state"] if cfg.object_state else [])
         cameras = [camera_name(c) for c in cfg.cameras]
-        for name in args.presets:
-            model = preset(name, image_crop=cfg.get("crop") if cameras else None)
+        for name, trunk in [
+            (n, t) for n in args.presets for t in (args.trunks if cameras else ["-"])
+        ]:
+            crop = {"image_crop": cfg.crop, "camera_trunk": trunk} if cameras else {}
+            model = preset(name, **crop)
             windows = load_windows(
                 demos(obs), model.horizon, "train", [*state, *cameras, ANCHOR_NAME]
             )
@@ -109,6 +114,7 @@ def main() -> None:
                     {
                         "preset": name,
                         "obs": obs,
+                        "trunk": trunk,
                         "precision": precision,
                         "params": n_params,
                         "steps_per_s": rate,
@@ -116,8 +122,8 @@ def main() -> None:
                     }
                 )
                 print(
-                    f"| {name} | {obs} | {precision} | {n_params / 1e6:.1f} M | {rate:.2f} | "
-                    f"{rate * config.batch_size:.0f} | {1000 / rate:.0f} |",
+                    f"| {name} | {obs} | {trunk} | {precision} | {n_params / 1e6:.1f} M | "
+                    f"{rate:.2f} | {rate * config.batch_size:.0f} | {1000 / rate:.0f} |",
                     flush=True,
                 )
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -135,13 +141,13 @@ def save_curves(rows: list[dict], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    settings = sorted({(r["preset"], r["obs"]) for r in rows})
+    settings = sorted({(r["preset"], r["obs"], r["trunk"]) for r in rows})
     fig, axes = plt.subplots(1, len(settings), figsize=(4 * len(settings), 3), squeeze=False)
-    for ax, (name, obs) in zip(axes[0], settings, strict=True):
+    for ax, setting in zip(axes[0], settings, strict=True):
         for row in rows:
-            if (row["preset"], row["obs"]) == (name, obs):
+            if (row["preset"], row["obs"], row["trunk"]) == setting:
                 ax.plot(row["losses"], label=row["precision"], alpha=0.8)
-        ax.set_title(f"{name}, {obs}")
+        ax.set_title(", ".join(part for part in setting if part != "-"))
         ax.set_xlabel("step")
         ax.set_yscale("log")
         ax.legend()

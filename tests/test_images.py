@@ -97,8 +97,39 @@ def test_group_norm_replaces_every_batchnorm():
         preset("small", group_norm=True, frozen_batchnorm=True)
 
 
-def test_the_exported_graph_does_the_centre_crop(tmp_path):
-    policy = camera_spec(image_crop=28).build().eval()
+def test_the_conv_trunk_is_a_small_groupnorm_cnn():
+    tokenizer = CameraTokenizer((84, 84), 32, crop=76, trunk="conv")
+    kinds = {type(m) for m in tokenizer.backbone.modules()}
+    assert nn.GroupNorm in kinds and nn.BatchNorm2d not in kinds
+    assert tokenizer.feature_size == (5, 5)  # four stride-2 convolutions: 76 -> 38 -> 19 -> 10 -> 5
+    assert sum(p.numel() for p in tokenizer.backbone.parameters()) < 0.5e6
+    resnet = CameraTokenizer((84, 84), 32, crop=76)
+    assert sum(p.numel() for p in resnet.backbone.parameters()) > 10e6
+    images = torch.randint(0, 256, (2, 3, 84, 84), dtype=torch.uint8)
+    assert tokenizer.train()(images).shape == tokenizer.eval()(images).shape == (2, 25, 32)
+    with pytest.raises(ValueError, match="group_norm and frozen_batchnorm are resnet18 options"):
+        preset("small", camera_trunk="conv", group_norm=True)
+    with pytest.raises(ValueError, match=r"camera_trunk must be one of \['resnet18', 'conv'\]"):
+        preset("small", camera_trunk="vit")
+
+
+def test_resnet18_weights_for_the_conv_trunk_are_refused(tmp_path):
+    weights = tmp_path / "resnet18.pt"
+    torch.save(torchvision.models.resnet18(weights=None).state_dict(), weights)
+    buffer = make_replay_buffer(camera_batch(8), 4)
+    with pytest.raises(ValueError, match="but the camera trunk is 'conv'"):
+        Trainer(
+            camera_spec(camera_trunk="conv"),
+            TrainConfig(backbone_weights=str(weights)),
+            buffer,
+            None,
+            tmp_path / "c.pt",
+        )
+
+
+@pytest.mark.parametrize("trunk", ["resnet18", "conv"])
+def test_the_exported_graph_does_the_centre_crop(tmp_path, trunk):
+    policy = camera_spec(image_crop=28, camera_trunk=trunk).build().eval()
     observations = random_observations(policy, 3)
     path = export_onnx(policy, tmp_path / "crop.onnx", depth=2)
     runtime = OnnxPolicy(path)
@@ -156,7 +187,7 @@ def test_a_bf16_step_trains_float32_weights(tmp_path):
 def test_specs_of_earlier_checkpoints_take_the_new_fields_defaults():
     spec = camera_spec()
     old = dict(spec.model)
-    for field in ("group_norm", "image_crop"):
+    for field in ("group_norm", "image_crop", "camera_trunk"):
         old.pop(field)
     assert (
         PolicySpec(

@@ -414,3 +414,19 @@ def test_runs_that_need_the_same_demos_collect_them_once(tmp_path, monkeypatch):
     for run in runs:
         run.join()
     assert len(calls) == 1 and len(set(paths)) == 1 and paths[0].read_bytes() == b"demos"
+
+
+def test_the_camera_trunk_comes_from_the_obs_group():
+    from hydra import compose, initialize_config_dir
+
+    from rcp_modules.train.recipe import model_config
+
+    with initialize_config_dir(str(ROOT / "recipes" / "config"), version_base=None):
+        state = compose("bc_rcp", ["++obs.trunk=conv"])
+        rgb = compose("bc_rcp", ["obs=rgb", "obs.trunk=conv"])
+        chosen = compose("bc_rcp", ["obs=rgb", "+model.overrides.camera_trunk=resnet18"])
+    assert (
+        model_config(state).camera_trunk == "resnet18"
+    )  # no camera: the field stays at its default
+    assert model_config(rgb).camera_trunk == "conv" and model_config(rgb).image_crop == 76
+    assert model_config(chosen).camera_trunk == "resnet18"

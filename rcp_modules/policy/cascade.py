@@ -68,6 +68,7 @@ class RecursiveCascadePolicy(nn.Module):
             frozen_batchnorm=config.frozen_batchnorm,
             group_norm=config.group_norm,
             image_crop=config.image_crop,
+            camera_trunk=config.camera_trunk,
         )
         self.action_normalizer = ZScore(action_dim)
         self.waypoint_encoder = WaypointEncoder(action_dim, d)

@@ -2,8 +2,8 @@
 
 The observation encoder turns low-dimensional entries and camera images into one token sequence
 ``[B, T, D]``: one token per low-dimensional key (z-scored, projected, plus a key embedding),
-``h*w`` spatial tokens per camera (ResNet-18 feature map with 2D sinusoidal positions, plus a
-camera embedding), then self-attention over all of them.
+``h*w`` spatial tokens per camera (the feature map of its trunk, ResNet-18 or a small CNN, with
+2D sinusoidal positions, plus a camera embedding), then self-attention over all of them.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from torch import Tensor, nn
 
 from rcp_modules.policy.layers import SelfAttentionBlock, mlp
 from rcp_modules.policy.normalize import ZScore
+from rcp_modules.policy.presets import CAMERA_TRUNKS
 from rcp_modules.policy.validation import check_batch, check_input
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -67,6 +68,41 @@ def resnet18_trunk(frozen_batchnorm: bool = False, group_norm: bool = False) -> 
     return nn.Sequential(*list(resnet.children())[:-2])
 
 
+def conv_trunk(widths: tuple[int, ...] = (32, 64, 128, 256)) -> nn.Sequential:
+    """A CPU-sized trunk: stride-2 3x3 convolutions, each with GroupNorm (8 groups) and ReLU.
+
+    At 76x76 it maps to a 5x5 map of 256 channels with 0.4 M parameters and about a tenth of
+    ResNet-18's multiply-adds, for camera policies trained from scratch on a few CPU cores.
+    """
+    layers: list[nn.Module] = []
+    channels = 3
+    for width in widths:
+        layers += [
+            nn.Conv2d(channels, width, 3, stride=2, padding=1),
+            nn.GroupNorm(8, width),
+            nn.ReLU(inplace=True),
+        ]
+        channels = width
+    return nn.Sequential(*layers)
+
+
+def camera_trunk(
+    name: str, frozen_batchnorm: bool = False, group_norm: bool = False
+) -> tuple[nn.Sequential, int]:
+    """The trunk called ``name`` (one of :data:`CAMERA_TRUNKS`) and its output channels."""
+    if name == "resnet18":
+        return resnet18_trunk(frozen_batchnorm, group_norm), 512
+    if name == "conv":
+        if frozen_batchnorm or group_norm:
+            raise ValueError(
+                "frozen_batchnorm and group_norm are ResNet-18 options; the conv trunk always "
+                "uses GroupNorm"
+            )
+        trunk = conv_trunk()
+        return trunk, trunk[-3].out_channels
+    raise ValueError(f"camera_trunk must be one of {list(CAMERA_TRUNKS)}, got {name!r}")
+
+
 def random_crop(images: Tensor, size: int) -> Tensor:
     """An independent random ``size`` x ``size`` crop of each image ``[B, C, H, W]``."""
     b, _, h, w = images.shape
@@ -113,7 +149,7 @@ class CameraTokenizer(nn.Module):
     """A uint8 image ``[B, 3, H, W]`` to ``h*w`` spatial tokens ``[B, h*w, D]``.
 
     The image is cropped (:class:`ImageCrop`), scaled to ImageNet statistics and run through the
-    ResNet-18 trunk in channels-last memory layout (faster convolutions on CPUs).
+    trunk (:func:`camera_trunk`) in channels-last memory layout.
     """
 
     def __init__(
@@ -123,13 +159,14 @@ class CameraTokenizer(nn.Module):
         frozen_batchnorm: bool = False,
         group_norm: bool = False,
         crop: int | None = None,
+        trunk: str = "resnet18",
     ) -> None:
         super().__init__()
         self.image_size = tuple(image_size)
         self.crop = ImageCrop(self.image_size, crop)
-        self.backbone = resnet18_trunk(frozen_batchnorm, group_norm)
+        self.backbone, channels = camera_trunk(trunk, frozen_batchnorm, group_norm)
         self.backbone.to(memory_format=torch.channels_last)
-        self.proj = nn.Conv2d(512, dim, kernel_size=1)
+        self.proj = nn.Conv2d(channels, dim, kernel_size=1)
         with torch.no_grad():
             h, w = self.backbone.eval()(torch.zeros(1, 3, *self.crop.output_size)).shape[-2:]
         self.backbone.train()
@@ -173,6 +210,7 @@ class ObservationEncoder(nn.Module):
         frozen_batchnorm: bool = False,
         group_norm: bool = False,
         image_crop: int | None = None,
+        camera_trunk: str = "resnet18",
     ) -> None:
         super().__init__()
         if not state_shapes and not camera_shapes:
@@ -183,7 +221,7 @@ class ObservationEncoder(nn.Module):
         self.camera_shapes = {k: (int(v[0]), int(v[1])) for k, v in camera_shapes.items()}
         self.states = nn.ModuleList(StateTokenizer(f, dim) for f in self.state_shapes.values())
         self.cameras = nn.ModuleList(
-            CameraTokenizer(size, dim, frozen_batchnorm, group_norm, image_crop)
+            CameraTokenizer(size, dim, frozen_batchnorm, group_norm, image_crop, camera_trunk)
             for size in self.camera_shapes.values()
         )
         self.source_embedding = nn.Parameter(torch.randn(len(self.in_keys), dim) * 0.02)

@@ -9,6 +9,7 @@ from rcp_modules.policy.tree import tree_depth
 
 C = TypeVar("C")
 DEFAULT_DEPTH = 2
+CAMERA_TRUNKS = ("resnet18", "conv")  # rcp_modules.policy.encoders.camera_trunk
 
 
 def check_fields(config: Any, checks: dict[str, tuple[bool, str]]) -> None:
@@ -46,6 +47,7 @@ class RCPConfig:
     image_crop: int | None = (
         None  # random crops of this size in training, the centre one at inference
     )
+    camera_trunk: str = "resnet18"  # resnet18 (the paper's) | conv (a CPU-sized CNN, GroupNorm)
 
     def __post_init__(self) -> None:
         check_fields(
@@ -77,6 +79,15 @@ class RCPConfig:
                     "False with frozen_batchnorm (choose one normalisation)",
                 ),
                 "image_crop": (self.image_crop is None or self.image_crop >= 1, "None or >= 1"),
+                "camera_trunk": (
+                    self.camera_trunk in CAMERA_TRUNKS
+                    and not (
+                        self.camera_trunk != "resnet18"
+                        and (self.group_norm or self.frozen_batchnorm)
+                    ),
+                    f"one of {list(CAMERA_TRUNKS)}; group_norm and frozen_batchnorm are "
+                    "resnet18 options",
+                ),
             },
         )
         if self.horizon is None:

@@ -218,6 +218,8 @@ def model_config(cfg: DictConfig) -> RCPConfig | ACTConfig:
                 f"obs.crop={cfg.obs.crop} must be in [1, obs.image_size={cfg.obs.image_size}]"
             )
         overrides.setdefault("image_crop", int(cfg.obs.crop))
+    if cfg.obs.cameras and cfg.obs.get("trunk") is not None:
+        overrides.setdefault("camera_trunk", str(cfg.obs.trunk))
     return preset(cfg.model.preset, **overrides)
 
 

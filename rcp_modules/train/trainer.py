@@ -217,7 +217,15 @@ def load_backbone_weights(policy: RecursiveCascadePolicy | ACTPolicy, path: str 
 
 
 def check_backbone(spec: PolicySpec, config: TrainConfig) -> None:
-    """Refuse frozen BatchNorm on random camera trunks: its statistics (0, 1) make it the identity."""
+    """Refuse frozen BatchNorm on random camera trunks (its statistics (0, 1) make it the
+    identity) and ResNet-18 weights for another trunk."""
+    trunk = spec.model.get("camera_trunk", "resnet18")
+    if spec.cameras and config.backbone_weights and trunk != "resnet18":
+        raise ValueError(
+            f"train.backbone_weights={config.backbone_weights} is a resnet18 state_dict, but the "
+            f"camera trunk is {trunk!r}: use camera_trunk=resnet18 (obs.trunk=resnet18) or drop "
+            "train.backbone_weights"
+        )
     if spec.cameras and spec.model.get("frozen_batchnorm") and config.backbone_weights is None:
         raise ValueError(
             "model frozen_batchnorm=True with random camera weights: FrozenBatchNorm2d keeps "
