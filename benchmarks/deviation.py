@@ -1,0 +1,100 @@
+"""Deviation from held-out demos along the episode and along the chunk (paper Fig. 4 in spirit).
+
+    python benchmarks/deviation.py outputs/success/Square_rcp_seed0/checkpoint.pt \
+        outputs/success/Square_act_seed0/checkpoint.pt [--out docs/results/deviation_Square]
+
+Each checkpoint's policy reads every step of its run's validation demos (the same file and
+split as its training; no simulator) and is compared with the expert
+(:mod:`rcp_modules.train.deviation`): the L2 deviation of the arm's action entries executed by
+the run's temporal ensembling, per 5% of episode progress, and of each chunk entry. Writes
+``OUT.json`` and ``OUT.png`` and prints a table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+
+from rcp_modules.benchmarking import machine
+from rcp_modules.data.buffer import load_windows
+from rcp_modules.keys import ANCHOR_NAME
+from rcp_modules.train.deviation import deviation
+from rcp_modules.train.recipe import demo_file, observation_names, policy_kind
+from rcp_modules.train.trainer import load_policy, make_actor
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("checkpoints", nargs="+", type=Path)
+    parser.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "deviation")
+    parser.add_argument("--bins", type=int, default=20)
+    args = parser.parse_args()
+    rows = []
+    print("| run | policy | task | demos | executed L2 (mean) | chunk L2, first / last entry |")
+    print("|---|---|---|---|---|---|")
+    for path in args.checkpoints:
+        policy, payload = load_policy(path)
+        cfg = OmegaConf.create(payload["config"])
+        state, cameras = observation_names(cfg)
+        keys = list(dict.fromkeys([*state, *cameras, ANCHOR_NAME]))
+        windows = load_windows(demo_file(cfg), policy.horizon, "valid", keys, cfg.env.action_space)
+        with torch.inference_mode():
+            result = deviation(make_actor(policy), windows, cfg.eval.decay, args.bins)
+        name = path.parent.name
+        kind = policy_kind(cfg)
+        rows.append(
+            {
+                "run": name,
+                "checkpoint": str(path),
+                "policy": kind,
+                "task": cfg.env.name,
+                "seed": cfg.seed,
+                **result.to_dict(),
+            }
+        )
+        chunk = result.by_chunk_step
+        print(
+            f"| {name} | {kind} | {cfg.env.name} | {result.episodes} | "
+            f"{result.executed_mean:.4f} | {chunk[0]:.4f} / {chunk[-1]:.4f} |"
+        )
+    header = f"{machine()}; torch {torch.__version__}"
+    command = "python benchmarks/deviation.py " + " ".join(str(p) for p in args.checkpoints)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.with_suffix(".json").write_text(
+        json.dumps({"machine": header, "command": command, "rows": rows}, indent=2) + "\n"
+    )
+    save_figure(rows, args.out.with_suffix(".png"))
+    print(f"\nwrote {args.out.with_suffix('.json')} and .png")
+
+
+def save_figure(rows: list[dict], path: Path) -> None:
+    """Left: executed deviation against episode progress; right: against the chunk entry."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (left, right) = plt.subplots(1, 2, figsize=(9, 3.2))
+    for row in rows:
+        label = f"{row['policy']} ({row['run']})"
+        bins = len(row["by_progress"])
+        left.plot([(i + 0.5) / bins for i in range(bins)], row["by_progress"], label=label)
+        right.plot(range(len(row["by_chunk_step"])), row["by_chunk_step"], label=label)
+    left.set_xlabel("episode progress")
+    left.set_ylabel("L2 deviation, executed action (arm)")
+    right.set_xlabel("chunk entry h")
+    right.set_ylabel("L2 deviation of a_{t+h} (arm)")
+    left.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()
