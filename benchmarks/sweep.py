@@ -1,0 +1,77 @@
+"""Success against one hyperparameter on one task: horizon, demos, preset or segment ratio.
+
+    python benchmarks/sweep.py horizon --task Square [--seeds 0 1] [--policies rcp act]
+        [--values 16 64] [--eval-seeds report|tuning] [--threads 1] [--dry-run] [override ...]
+
+Sweeps (``rcp_modules.train.sweep.SWEEPS``): ``horizon`` (model.horizon 16, 32, 64, 100; RCP
+and ACT), ``demos`` (data.n_demos 25, 50, 100, 200; RCP and ACT), ``preset`` (model=small,
+base, large; RCP), ``segment_ratio`` (train.segment_ratio 0.5, 0.8, 1.0; RCP). Each value is a
+success grid of the recipe's own commands (``benchmarks/success.py``) under
+``outputs/<name>/<value>/``; the sweep writes docs/results/<name>.{json,md,png} after every
+cell, and a rerun resumes it. ``--eval-seeds report`` (default) evaluates on the seeds from
+1,000,000, ``tuning`` on those from 2,000,000.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+from pathlib import Path
+
+from rcp_modules.data.collect import EVAL_SEED_OFFSET, TUNING_SEED_OFFSET
+from rcp_modules.train.sweep import SWEEPS, SweepRun
+
+ROOT = Path(__file__).resolve().parents[1]
+SEED_OFFSETS = {"report": EVAL_SEED_OFFSET, "tuning": TUNING_SEED_OFFSET}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("sweep", choices=sorted(SWEEPS))
+    parser.add_argument("overrides", nargs="*", help="hydra overrides given to every cell")
+    parser.add_argument("--task", default="Square")
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1])
+    parser.add_argument("--policies", nargs="+", default=None)
+    parser.add_argument("--values", nargs="+", default=None, help="a subset of the sweep's values")
+    parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--eval-seeds", choices=sorted(SEED_OFFSETS), default="report")
+    parser.add_argument("--name", default=None, help="default: sweep_<sweep>_<task>[_tuning]")
+    parser.add_argument("--out", type=Path, default=Path("outputs"))
+    parser.add_argument("--docs", type=Path, default=ROOT / "docs" / "results")
+    parser.add_argument("--threads", type=int, default=None, help="torch threads per cell")
+    parser.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
+    args = parser.parse_args()
+    sweep = SWEEPS[args.sweep]
+    if args.values:
+        known = {str(v): v for v in sweep.values}
+        unknown = [v for v in args.values if v not in known]
+        if unknown:
+            parser.error(f"--values {unknown}: the {args.sweep} sweep has {list(known)}")
+        sweep = replace(sweep, values=tuple(known[v] for v in args.values))
+    suffix = "" if args.eval_seeds == "report" else f"_{args.eval_seeds}"
+    name = args.name or f"sweep_{args.sweep}_{args.task}{suffix}"
+    run = SweepRun(
+        sweep,
+        name,
+        args.task,
+        ROOT,
+        args.out,
+        args.docs,
+        episodes=args.episodes,
+        seed_offset=SEED_OFFSETS[args.eval_seeds],
+        overrides=args.overrides,
+        threads=args.threads,
+    )
+    todo = run.cells(args.seeds, args.policies)
+    if args.dry_run:
+        for value, cell in todo:
+            grid = run.grids[value]
+            state = "finished" if grid.finished(cell) else "to run"
+            print(f"{sweep.override(value)} {cell.name} ({state}): {grid.command(cell)}")
+        return
+    summary = run.run(args.seeds, args.policies, log=lambda line: print(line, flush=True))
+    print(f"wrote {run.summary_path} (.md, .png): {len(summary['rows'])} rows")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,200 @@
+"""Success against one hyperparameter (paper Fig. 5 in spirit): one success grid per value.
+
+A sweep runs, for each value of its parameter, the cells ``task x policies x seeds`` of a
+:class:`~rcp_modules.train.grid.Grid` whose every command carries ``key=value``; each value keeps
+its own run directories and summary (``DOCS/NAME/VALUE.json``), so a sweep resumes as a grid
+does. After every cell the sweep's own summary (``DOCS/NAME.json``, ``.md``, ``.png``) is
+rewritten: per value and policy the mean success over seeds, each seed's, a pooled Wilson
+interval and the mean train time.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from rcp_modules.benchmarking import markdown_table
+from rcp_modules.train.grid import Cell, Grid, run_subprocess, write_atomic
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A hydra ``key`` swept over ``values`` for ``policies`` (the paper's experiment it mirrors)."""
+
+    key: str
+    values: tuple[Any, ...]
+    policies: tuple[str, ...]
+    label: str
+
+    def override(self, value: Any) -> str:
+        return f"{self.key}={value}"
+
+
+SWEEPS = {
+    "horizon": Sweep("model.horizon", (16, 32, 64, 100), ("rcp", "act"), "actions per chunk H"),
+    "demos": Sweep("data.n_demos", (25, 50, 100, 200), ("rcp", "act"), "demos"),
+    "preset": Sweep("model", ("small", "base", "large"), ("rcp",), "RCP preset"),
+    "segment_ratio": Sweep("train.segment_ratio", (0.5, 0.8, 1.0), ("rcp",), "segment ratio"),
+}
+
+
+class SweepRun:
+    """The grids of one sweep on one task, under ``out_dir/NAME/VALUE`` and ``docs_dir/NAME/``."""
+
+    def __init__(
+        self,
+        sweep: Sweep,
+        name: str,
+        task: str,
+        root: Path,
+        out_dir: Path,
+        docs_dir: Path,
+        episodes: int = 50,
+        seed_offset: int = 1_000_000,
+        overrides: Sequence[str] = (),
+        threads: int | None = None,
+        runner: Callable[[list[str], Path, Path, int | None], int] = run_subprocess,
+    ) -> None:
+        self.sweep, self.name, self.task = sweep, name, task
+        self.summary_path = Path(docs_dir) / f"{name}.json"
+        self.grids = {
+            value: Grid(
+                root,
+                Path(out_dir) / name / str(value),
+                Path(docs_dir) / name / f"{value}.json",
+                episodes=episodes,
+                seed_offset=seed_offset,
+                overrides=[sweep.override(value), *overrides],
+                runner=runner,
+                title=f"{task}, {sweep.override(value)}",
+                threads=threads,
+            )
+            for value in sweep.values
+        }
+
+    def cells(
+        self, seeds: Sequence[int], policies: Sequence[str] | None = None
+    ) -> list[tuple[Any, Cell]]:
+        """``(value, cell)`` seed-major, so that every value has a first seed before any a second."""
+        policies = policies or self.sweep.policies
+        unknown = sorted(set(policies) - set(self.sweep.policies))
+        if unknown:
+            raise ValueError(
+                f"the {self.name} sweep runs {list(self.sweep.policies)}, not {unknown}"
+            )
+        return [
+            (value, Cell(self.task, policy, seed))
+            for seed in seeds
+            for value in self.sweep.values
+            for policy in policies
+        ]
+
+    def run(
+        self,
+        seeds: Sequence[int],
+        policies: Sequence[str] | None = None,
+        log: Callable[[str], None] = print,
+    ) -> dict[str, Any]:
+        todo = self.cells(seeds, policies)
+        for index, (value, cell) in enumerate(todo, 1):
+            prefix = f"[{index}/{len(todo)}] {self.sweep.override(value)}"
+            # the grid's own lines start with its "[1/1]"
+            self.grids[value].run(
+                [cell], log=lambda line, prefix=prefix: log(f"{prefix} {line.partition('] ')[2]}")
+            )
+            self.write_summary()
+        return self.summary()
+
+    def summary(self) -> dict[str, Any]:
+        rows = []
+        for value, grid in self.grids.items():
+            for group in grid.summary()["groups"]:
+                if group["task"] == self.task:
+                    rows.append({"value": value, **group})
+        return {
+            "sweep": self.name,
+            "key": self.sweep.key,
+            "label": self.sweep.label,
+            "task": self.task,
+            "values": list(self.sweep.values),
+            "rows": rows,
+            "grids": {str(v): str(g.summary_path) for v, g in self.grids.items()},
+        }
+
+    def write_summary(self) -> None:
+        summary = self.summary()
+        write_atomic(self.summary_path, json.dumps(summary, indent=2) + "\n")
+        write_atomic(self.summary_path.with_suffix(".md"), sweep_markdown(summary))
+        save_sweep_figure(summary, self.summary_path.with_suffix(".png"))
+
+
+def sweep_markdown(summary: dict[str, Any]) -> str:
+    rows = [
+        [
+            r["value"],
+            r["policy"],
+            f"{r['mean_success']:.0%}",
+            ", ".join(f"{v:.0%}" for v in r["per_seed"])
+            + f" (seeds {', '.join(map(str, r['seeds']))})",
+            f"{r['successes']}/{r['episodes']}",
+            f"[{r['ci95_low']:.2f}, {r['ci95_high']:.2f}]",
+            f"{r['mean_train_wall_s']:.0f}",
+        ]
+        for r in summary["rows"]
+    ]
+    table = markdown_table(
+        [
+            summary["key"],
+            "policy",
+            "mean success",
+            "per training seed",
+            "pooled",
+            "95% Wilson CI",
+            "mean train s",
+        ],
+        rows,
+    )
+    grids = "\n".join(
+        f"- `{v}`: [{Path(p).parent.name}/{Path(p).name}]({Path(p).parent.name}/{Path(p).name})"
+        for v, p in summary["grids"].items()
+    )
+    return (
+        f"# {summary['task']}: success against {summary['label']} (`{summary['key']}`)\n\n"
+        f"{table}\n\nEach value's cells, commands and machines:\n\n{grids}\n"
+    )
+
+
+def save_sweep_figure(summary: dict[str, Any], path: Path) -> None:
+    """Pooled success (Wilson interval, dots: training seeds) against the swept value."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    values = summary["values"]
+    fig, ax = plt.subplots(figsize=(4.8, 3.4))
+    for j, policy in enumerate(sorted({r["policy"] for r in summary["rows"]}, reverse=True)):
+        rows = [r for r in summary["rows"] if r["policy"] == policy]
+        x = [values.index(r["value"]) for r in rows]
+        rate = [r["successes"] / r["episodes"] for r in rows]
+        err = [
+            [p - r["ci95_low"] for p, r in zip(rate, rows, strict=True)],
+            [r["ci95_high"] - p for p, r in zip(rate, rows, strict=True)],
+        ]
+        ax.errorbar(x, rate, err, color=f"C{j}", marker="o", capsize=3, label=policy.upper())
+        for xi, r in zip(x, rows, strict=True):
+            ax.scatter([xi] * len(r["per_seed"]), r["per_seed"], color=f"C{j}", s=8, alpha=0.5)
+    ax.set_xticks(range(len(values)), [str(v) for v in values])
+    ax.set_xlabel(summary["label"])
+    ax.set_ylabel("success (pooled over seeds)")
+    ax.set_ylim(0, 1.05)
+    ax.set_title(f"{summary['task']}: success vs {summary['label']}")
+    ax.grid(alpha=0.3)
+    if summary["rows"]:
+        ax.legend(loc="lower left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

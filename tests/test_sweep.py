@@ -1,0 +1,61 @@
+"""Sweeps: one success grid per value, every command carrying ``key=value``, one summary."""
+
+import json
+from dataclasses import replace
+
+import pytest
+
+from rcp_modules.train.sweep import SWEEPS, SweepRun
+from tests.test_grid import FakeRecipe
+
+
+def make_sweep(tmp_path, runner, name="horizon", values=(16, 64)):
+    sweep = replace(SWEEPS[name], values=values)
+    return SweepRun(
+        sweep, f"sweep_{name}", "Square", tmp_path, "runs", tmp_path / "docs", 3, runner=runner
+    )
+
+
+def test_every_value_runs_its_own_grid_and_the_summary_has_a_row_per_value(tmp_path):
+    runner = FakeRecipe(tmp_path)
+    lines = []
+    summary = make_sweep(tmp_path, runner).run([0, 1], log=lines.append)
+    assert len(runner.calls) == 8  # 2 values x 2 policies x 2 seeds
+    assert all(
+        argv[-1] == f"model.horizon={value}"
+        and f"hydra.run.dir=runs/sweep_horizon/{value}/" in " ".join(argv)
+        for argv, value in zip(runner.calls, [16, 16, 64, 64] * 2, strict=True)
+    )
+    assert lines[0].startswith("[1/8] model.horizon=16 Square_rcp_seed0: running")
+    rows = {(r["value"], r["policy"]): r for r in summary["rows"]}
+    assert sorted(rows) == [(16, "act"), (16, "rcp"), (64, "act"), (64, "rcp")]
+    # the fake solves episode 1 always, 2 on even seeds, 3 for RCP: 5 of 6 for RCP over 2 seeds
+    assert rows[16, "rcp"]["successes"] == 5 and rows[64, "act"]["successes"] == 3
+    assert rows[16, "rcp"]["per_seed"] == [1.0, 2 / 3]
+    saved = json.loads((tmp_path / "docs" / "sweep_horizon.json").read_text())
+    assert saved["rows"] == summary["rows"] and saved["key"] == "model.horizon"
+    for suffix in (".md", ".png"):
+        assert (tmp_path / "docs" / f"sweep_horizon{suffix}").is_file()
+    assert (tmp_path / "docs" / "sweep_horizon" / "64.json").is_file()  # each value's grid
+
+
+def test_a_rerun_reuses_finished_cells_and_resumes_the_rest(tmp_path):
+    failing = FakeRecipe(tmp_path, fail={"Square_act_seed0"})
+    with pytest.raises(RuntimeError, match="cell Square_act_seed0 failed"):
+        make_sweep(tmp_path, failing).run([0])
+    assert len(failing.calls) == 2  # value 16: rcp ran, act failed
+    again = FakeRecipe(tmp_path)
+    make_sweep(tmp_path, again).run([0])
+    assert [a[0] for a in again.calls] == [
+        "recipes/bc_act.py",
+        "recipes/bc_rcp.py",
+        "recipes/bc_act.py",
+    ]
+    assert any(a.startswith("resume=") for a in again.calls[0])  # its checkpoint
+
+
+def test_policies_outside_a_sweep_are_refused(tmp_path):
+    run = make_sweep(tmp_path, FakeRecipe(tmp_path), "segment_ratio", (0.5, 1.0))
+    assert {cell.policy for _, cell in run.cells([0])} == {"rcp"}
+    with pytest.raises(ValueError, match=r"runs \['rcp'\], not \['act'\]"):
+        run.cells([0], ["act"])
