@@ -161,3 +161,62 @@ def test_images_are_upright():
     assert abs(cols.float().mean().item() - col) < 5
     assert abs(row - 64) > 20, "the test cube must sit far from the image centre"
     env.close()
+
+
+@pytest.fixture(scope="module")
+def two_arm_lift():
+    env = RobosuiteEnv("TwoArmLift", seed=0)
+    yield env
+    env.close()
+
+
+@pytest.mark.parametrize(("action_space", "width"), [("joint_position", 16), ("osc_delta", 14)])
+def test_two_arm_specs_check(action_space, width):
+    env = RobosuiteEnv("TwoArmLift", action_space=action_space, seed=0)
+    check_env_specs(env)
+    obs = env.observation_spec[OBSERVATION]
+    for key in ("robot0_joint_pos", "robot1_joint_pos", "robot1_eef_pos", "object-state"):
+        assert key in obs.keys()
+    assert env.action_spec.shape == (width,) and obs["anchor"].shape == (width,)
+    assert env.robosuite_env.env_configuration == "opposed"
+    env.close()
+
+
+def test_two_arm_anchor_is_both_robots_state(two_arm_lift):
+    td = two_arm_lift.reset()
+    anchor = td[ANCHOR]
+    torch.testing.assert_close(anchor[:7], td[OBSERVATION, "robot0_joint_pos"])
+    torch.testing.assert_close(anchor[8:15], td[OBSERVATION, "robot1_joint_pos"])
+    assert anchor[7] == anchor[15] == -1.0
+    osc = RobosuiteEnv("TwoArmLift", action_space="osc_delta", seed=0)
+    torch.testing.assert_close(osc.reset()[ANCHOR], torch.tensor(([0.0] * 6 + [-1.0]) * 2))
+    osc.close()
+
+
+def test_two_arm_actions_are_arm0_gripper0_arm1_gripper1(two_arm_lift):
+    td = two_arm_lift.reset()
+    start = td[OBSERVATION].clone()
+    action = td[ANCHOR].clone()
+    action[8] += 0.2  # robot 1's first joint
+    action[7] = 1.0  # robot 0's gripper closes
+    for _ in range(5):
+        td["action"] = action
+        td = two_arm_lift.step(td)["next"]
+    moved = td[OBSERVATION, "robot1_joint_pos"] - start["robot1_joint_pos"]
+    assert moved[0] > 0.1 and moved[1:].abs().max() < 0.02
+    assert (td[OBSERVATION, "robot0_joint_pos"] - start["robot0_joint_pos"]).abs().max() < 0.02
+    assert td[ANCHOR][7] == 1.0 and td[ANCHOR][15] == -1.0
+    fingers = [
+        (td[OBSERVATION, f"robot{i}_gripper_qpos"] - start[f"robot{i}_gripper_qpos"])[0]
+        for i in (0, 1)
+    ]
+    assert fingers[0] < -5e-3 and fingers[1] > 5e-3  # robot 0 closes, robot 1 opens on from reset
+
+
+def test_two_arm_gymnasium_id():
+    env = gymnasium.make("rcp/TwoArmLift-v0", horizon=3)
+    obs, _ = env.reset(seed=5)
+    assert obs["anchor"].shape == (16,) and env.action_space.shape == (16,)
+    obs, *_ = env.step(env.action_space.sample())
+    assert env.observation_space.contains(obs)
+    env.close()

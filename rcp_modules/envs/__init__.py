@@ -14,7 +14,12 @@ logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
 
 from rcp_modules.envs.action_spaces import ACTION_SPACES, ActionSpace  # noqa: E402
 from rcp_modules.envs.gym import RobosuiteGymEnv, register_gym_envs  # noqa: E402
-from rcp_modules.envs.robosuite_env import RobosuiteEnv, default_horizon, make_robosuite  # noqa: E402
+from rcp_modules.envs.robosuite_env import (  # noqa: E402
+    RobosuiteEnv,
+    default_horizon,
+    make_robosuite,
+    robot_count,
+)
 
 register_gym_envs()
 
@@ -26,4 +31,5 @@ __all__ = [
     "default_horizon",
     "make_robosuite",
     "register_gym_envs",
+    "robot_count",
 ]

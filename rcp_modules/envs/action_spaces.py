@@ -7,13 +7,15 @@
   The current pose is the zero delta, so the anchor is zeros + the gripper state.
 
 The gripper command is -1 (open) .. 1 (closed); before the first step it is -1 (robosuite
-resets the gripper open).
+resets the gripper open). With two robots (``TwoArmLift``), actions and anchors are robosuite's
+concatenation in robot order, each robot's arm then its gripper: ``[arm0, gripper0, arm1,
+gripper1]``.
 """
 
 from __future__ import annotations
 
 import copy
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -74,6 +76,17 @@ class ActionSpace:
         else:
             arm = np.zeros(6, dtype=np.float32)
         return np.concatenate([arm, np.float32([gripper_command])])
+
+    def anchors(
+        self, observation: Mapping[str, np.ndarray], gripper_commands: Sequence[float]
+    ) -> np.ndarray:
+        """The anchor of every robot, robot 0 first, laid out as the actions are."""
+        return np.concatenate(
+            [
+                self.anchor(observation, command, f"robot{i}_")
+                for i, command in enumerate(gripper_commands)
+            ]
+        )
 
 
 ACTION_SPACES = {

@@ -5,6 +5,8 @@ returns, by its robosuite name, under ``"observation"``; camera images as uprigh
 ``[3, H, W]`` under ``("observation", "<camera>_image")``; the anchor (the robot state in the
 action space) under ``("observation", "anchor")``. Each step also writes ``"success"``.
 Episodes are truncated at ``horizon`` and, with ``terminate_on_success``, terminated on success.
+Two-arm tasks (``TwoArmLift``) get two robots of the same model, placed as
+:data:`TWO_ARM_CONFIGURATION` says.
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ from robosuite.controllers.composite.composite_controller_factory import (
     is_part_controller_config,
     refactor_composite_controller_config,
 )
+from robosuite.environments.base import REGISTERED_ENVS
+from robosuite.environments.manipulation.two_arm_env import TwoArmEnv
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
@@ -37,12 +41,33 @@ UNSTABLE = (
 )
 """MuJoCo's warnings for NaN/Inf/huge state; it then resets the simulation state by itself."""
 
-TASK_HORIZONS = {"Lift": 300, "Stack": 400, "PickPlaceCan": 500, "NutAssemblySquare": 500}
+TASK_HORIZONS = {
+    "Lift": 300,
+    "Stack": 400,
+    "PickPlaceCan": 500,
+    "NutAssemblySquare": 500,
+    "TwoArmLift": 300,
+}
+TWO_ARM_CONFIGURATION = "opposed"
+"""robosuite's ``env_configuration`` of the two-arm tasks: the robots face each other across the
+table, robosuite's default for two robots (docs/data.md, "Two arms", says why)."""
 
 
 def default_horizon(task: str) -> int:
     """Steps before truncation: generous multiples of the scripted experts' episode lengths."""
     return TASK_HORIZONS.get(task, 500)
+
+
+def robot_count(task: str) -> int:
+    """The robots a robosuite task takes: 2 for the two-arm tasks (``TwoArmLift``), else 1."""
+    env_class = REGISTERED_ENVS.get(task)
+    return 2 if env_class is not None and issubclass(env_class, TwoArmEnv) else 1
+
+
+def gripper_indices(env) -> list[int]:
+    """Where each robot's gripper command sits in a robosuite env's action: robosuite
+    concatenates the robots' actions in robot order, each arm first, then its gripper."""
+    return [int(end) - 1 for end in np.cumsum([robot.action_dim for robot in env.robots])]
 
 
 def robosuite_kwargs(
@@ -53,12 +78,15 @@ def robosuite_kwargs(
     horizon: int = 400,
     control_freq: int = 20,
     controller_configs: dict | None = None,
+    robots: int = 1,
     **kwargs,
 ) -> dict[str, Any]:
-    """``robosuite.make``'s keyword arguments for a robot, action space and cameras.
+    """``robosuite.make``'s keyword arguments for ``robots`` robots, action space and cameras.
 
     ``controller_configs`` (e.g. a dataset's, robosuite <= 1.4 part configs included) replaces
-    the action space's own controller. What robomimic files store as ``env_kwargs``.
+    the action space's own controller, for every robot. Two robots are placed as
+    :data:`TWO_ARM_CONFIGURATION` (``env_configuration`` in ``kwargs`` overrides it). What
+    robomimic files store as ``env_kwargs``.
     """
     if robot not in robosuite.ALL_ROBOTS:
         raise ValueError(f"unknown robot {robot!r}; valid robots: {sorted(robosuite.ALL_ROBOTS)}")
@@ -69,8 +97,10 @@ def robosuite_kwargs(
             copy.deepcopy(controller_configs), robot, ["right"]
         )
     cameras = list(cameras)
+    placement = {"env_configuration": TWO_ARM_CONFIGURATION} if robots == 2 else {}
     return {
-        "robots": [robot],
+        "robots": [robot] * robots,
+        **placement,
         "controller_configs": controller_configs,
         "has_renderer": False,
         "has_offscreen_renderer": bool(cameras),
@@ -86,12 +116,13 @@ def robosuite_kwargs(
 
 
 def make_robosuite(task: str, seed: int | None = None, **kwargs):
-    """A raw robosuite env: ``robosuite.make(task, **robosuite_kwargs(**kwargs))``."""
+    """A raw robosuite env: ``robosuite.make(task, **robosuite_kwargs(**kwargs))`` with the
+    task's number of robots."""
     if task not in robosuite.ALL_ENVIRONMENTS:
         raise ValueError(
             f"unknown robosuite task {task!r}; valid tasks: {sorted(robosuite.ALL_ENVIRONMENTS)}"
         )
-    return robosuite.make(task, seed=seed, **robosuite_kwargs(**kwargs))
+    return robosuite.make(task, seed=seed, **robosuite_kwargs(robots=robot_count(task), **kwargs))
 
 
 def upright(image: np.ndarray) -> np.ndarray:
@@ -103,10 +134,11 @@ class RobosuiteEnv(EnvBase):
     """A robosuite task, robot and action space by name, with TorchRL specs.
 
     Args:
-        task: robosuite environment name, e.g. ``"Lift"``, ``"Stack"``, ``"PickPlaceCan"``.
-        robot: robosuite robot name (``"Panda"``).
+        task: robosuite environment name, e.g. ``"Lift"``, ``"Stack"``, ``"TwoArmLift"``.
+        robot: robosuite robot name (``"Panda"``); two-arm tasks get two of it.
         action_space: ``"joint_position"`` (absolute joint targets + gripper, the default) or
-            ``"osc_delta"`` (robosuite's OSC_POSE deltas + gripper).
+            ``"osc_delta"`` (robosuite's OSC_POSE deltas + gripper), per robot: two robots
+            act with ``[arm0, gripper0, arm1, gripper1]``.
         cameras: camera names to render, e.g. ``["agentview"]``; none by default.
         image_size: square camera resolution.
         horizon: steps before truncation (default: :data:`TASK_HORIZONS`, else 500).
@@ -149,9 +181,11 @@ class RobosuiteEnv(EnvBase):
             control_freq=control_freq,
             **kwargs,
         )
-        self._gripper_command = GRIPPER_OPEN
+        sample = self._env.reset()
+        self._grippers = gripper_indices(self._env)
+        self._gripper_commands = [GRIPPER_OPEN] * len(self._grippers)
         self._steps = 0
-        self._make_specs(self._env.reset())
+        self._make_specs(sample)
 
     @property
     def robosuite_env(self):
@@ -172,7 +206,7 @@ class RobosuiteEnv(EnvBase):
                 entries[name] = Unbounded(
                     shape=np.shape(value), dtype=torch.float32, device=self.device
                 )
-        anchor = self._space.anchor(sample, GRIPPER_OPEN)
+        anchor = self._space.anchors(sample, self._gripper_commands)
         entries[ANCHOR[1]] = Unbounded(shape=anchor.shape, dtype=torch.float32, device=self.device)
         self.observation_spec = Composite(
             {
@@ -192,13 +226,15 @@ class RobosuiteEnv(EnvBase):
         )
 
     def _action_bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
-        low, high = self._env.action_spec
+        low, high = (bound.copy() for bound in self._env.action_spec)
         if self.action_space_name == "joint_position":
-            robot = self._env.robots[0]
-            joint_ids = [self._env.sim.model.joint_name2id(j) for j in robot.robot_joints]
-            ranges = self._env.sim.model.jnt_range[joint_ids]
-            low, high = low.copy(), high.copy()
-            low[: len(joint_ids)], high[: len(joint_ids)] = ranges[:, 0], ranges[:, 1]
+            start = 0
+            for robot in self._env.robots:
+                joint_ids = [self._env.sim.model.joint_name2id(j) for j in robot.robot_joints]
+                ranges = self._env.sim.model.jnt_range[joint_ids]  # [joints, 2]
+                arm = slice(start, start + len(joint_ids))
+                low[arm], high[arm] = ranges[:, 0], ranges[:, 1]
+                start += robot.action_dim
         return torch.as_tensor(low, dtype=torch.float32), torch.as_tensor(high, dtype=torch.float32)
 
     def _observation(self, raw: dict[str, np.ndarray], success: bool) -> TensorDict:
@@ -206,7 +242,7 @@ class RobosuiteEnv(EnvBase):
         obs = {}
         for name in spec.keys():
             if name == ANCHOR[1]:
-                value = self._space.anchor(raw, self._gripper_command)
+                value = self._space.anchors(raw, self._gripper_commands)
             elif name.endswith(IMAGE_SUFFIX):
                 value = upright(raw[name])
             else:
@@ -220,7 +256,7 @@ class RobosuiteEnv(EnvBase):
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         raw = self._env.reset()
-        self._gripper_command = GRIPPER_OPEN
+        self._gripper_commands = [GRIPPER_OPEN] * len(self._grippers)
         self._steps = 0
         self._instabilities = self._instability_count()
         out = self._observation(raw, False)
@@ -231,7 +267,10 @@ class RobosuiteEnv(EnvBase):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get(ACTION).detach().cpu().numpy().astype(np.float64)
         raw, reward, _, _ = self._env.step(action)
-        self._gripper_command = gripper_state(action[-1], self._gripper_command)
+        self._gripper_commands = [
+            gripper_state(action[i], previous)
+            for i, previous in zip(self._grippers, self._gripper_commands, strict=True)
+        ]
         self._steps += 1
         count = self._instability_count()
         unstable, self._instabilities = count > self._instabilities, count

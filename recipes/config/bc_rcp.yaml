@@ -1,4 +1,4 @@
-# python recipes/bc_rcp.py env=Lift  (groups: env=Lift|Stack|PickPlaceCan|Square, model=small|base|large,
+# python recipes/bc_rcp.py env=Lift  (groups: env=Lift|Stack|PickPlaceCan|Square|TwoArmLift, model=small|base|large,
 #                                     obs=state|rgb|rgb_agentview|rgb224, logger=csv|wandb)
 defaults:
   - env: Lift
