@@ -14,7 +14,9 @@ from rcp_modules.data.robomimic import read_robomimic
 from rcp_modules.keys import ACTION
 
 
-@pytest.mark.parametrize("task", ["Lift", "Stack", "PickPlaceCan", "NutAssemblySquare"])
+@pytest.mark.parametrize(
+    "task", ["Lift", "Stack", "PickPlaceCan", "NutAssemblySquare", "TwoArmLift"]
+)
 def test_expert_succeeds_and_its_demos_replay(task):
     env = make_env(CollectConfig(env=task, n=1))
     seeds = [11, 12, 13]
@@ -63,6 +65,13 @@ def test_collect_cli_with_camera(tmp_path):
     (ep,) = read_robomimic(out)
     assert ep.obs["agentview_image"].shape[1:] == (3, 32, 32)
     assert ep.obs["agentview_image"].dtype == np.uint8
+
+
+def test_two_arm_lift_expert_in_osc_delta():
+    env = make_env(CollectConfig(env="TwoArmLift", n=1, action_space="osc_delta"))
+    episode = record_episode(env, 11)
+    assert episode is not None and episode.actions.shape[1] == 14
+    env.close()
 
 
 def test_collect_rejects_bad_config():

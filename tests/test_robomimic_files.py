@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
 
+from rcp_modules.data.buffer import load_windows
 from rcp_modules.data.collect import CollectConfig, collect, make_env, record_episode
 from rcp_modules.data.env_meta import controller_action_space, dataset_env
 from rcp_modules.data.playback import make_env_from_metadata, play_back
@@ -173,6 +174,41 @@ def test_collected_files_carry_robomimic_env_args(tmp_path):
     assert episode.obs["object-state"].shape[-1] == 10
 
 
+def test_two_arm_files_carry_robomimic_env_args_and_read_back(tmp_path):
+    path = collect(
+        CollectConfig(env="TwoArmLift", n=1, out=str(tmp_path / "lift2.hdf5"), progress=False)
+    )
+    with h5py.File(path) as f:
+        env_args = json.loads(f["data"].attrs["env_args"])
+        model_file = f["data/demo_0"].attrs["model_file"]
+        states = f["data/demo_0/states"][()]
+    kwargs = env_args["env_kwargs"]
+    assert kwargs["robots"] == ["Panda", "Panda"] and kwargs["env_configuration"] == "opposed"
+    assert read_meta(path)["anchor"].startswith("per robot, robot0 first")
+    (episode,) = read_robomimic(path)
+    assert episode.actions.shape[1] == 16 and episode.obs["anchor"].shape[1] == 16
+
+    env = make_env_from_metadata(env_args)  # robosuite.make(env_name, **env_kwargs)
+    try:
+        assert env.action_dim == 16 and env.env_configuration == "opposed"
+        assert play_back(env, model_file, states, episode.actions)
+    finally:
+        env.close()
+    described = read_dataset_env(path)
+    assert (described.task, described.robot, described.action_space) == (
+        "TwoArmLift",
+        "Panda",
+        "joint_position",
+    )
+
+    with h5py.File(path, "a") as f:  # a robomimic file stores no anchor: the reader derives it
+        del f["data/demo_0/obs/anchor"]
+    (derived,) = read_robomimic(path, action_space_name="joint_position")
+    np.testing.assert_array_equal(derived.obs["anchor"], episode.obs["anchor"])
+    windows = load_windows(path, horizon=8, split=None, obs_keys=["robot1_eef_pos", "anchor"])
+    assert windows["action_chunk"].shape[1:] == (8, 16)
+
+
 def test_files_of_earlier_versions_still_read(tmp_path):
     path = tmp_path / "v1.hdf5"
     env_args = {
@@ -263,6 +299,9 @@ def test_an_unknown_controller_is_a_clear_error(osc_episodes, tmp_path):
         read_dataset_env(path)
     with pytest.raises(ValueError, match=r"one robot is supported"):
         dataset_env({**ROBOMIMIC_ENV_ARGS, "env_kwargs": {"robots": ["Panda", "Panda"]}})
+    two_models = {"robots": ["Panda", "Sawyer"], "controller_configs": {}}
+    with pytest.raises(ValueError, match=r"two of one model"):
+        dataset_env({"env_name": "TwoArmLift", "env_kwargs": two_models})
 
 
 def test_explicit_keys_of_a_command_line():

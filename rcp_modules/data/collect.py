@@ -23,11 +23,11 @@ import torch
 from omegaconf import OmegaConf
 from tqdm import tqdm
 
-from rcp_modules.data.env_meta import ANCHORS, make_env_args
+from rcp_modules.data.env_meta import ANCHORS, anchor_definition, make_env_args
 from rcp_modules.data.experts import EXPERTS, make_expert
 from rcp_modules.data.robomimic import Episode, RobomimicWriter
 from rcp_modules.envs import RobosuiteEnv
-from rcp_modules.envs.robosuite_env import default_horizon
+from rcp_modules.envs.robosuite_env import default_horizon, robot_count
 from rcp_modules.keys import ACTION, OBSERVATION
 
 EVAL_SEED_OFFSET = 1_000_000
@@ -186,7 +186,7 @@ def file_meta(config: CollectConfig) -> dict:
     return {
         "collect": asdict(config),
         "action_space": config.action_space,
-        "anchor": ANCHORS[config.action_space],
+        "anchor": anchor_definition(config.action_space, robot_count(config.env)),
     }
 
 

@@ -14,7 +14,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from rcp_modules.envs.robosuite_env import default_horizon, robosuite_kwargs
+from rcp_modules.envs.robosuite_env import default_horizon, robosuite_kwargs, robot_count
 
 ROBOSUITE = 1
 """robomimic's ``EnvType.ROBOSUITE_TYPE``, the ``type`` of ``env_args``."""
@@ -34,6 +34,14 @@ ANCHORS = {
     "osc_delta": "6 zeros (the current pose is the zero delta) + the gripper state (sign of the "
     "last gripper command, -1 before the first step)",
 }
+"""The anchor of one robot, per action space."""
+
+
+def anchor_definition(action_space_name: str, robots: int = 1) -> str:
+    """How the anchor of ``robots`` robots is defined (a file's ``rcp`` metadata)."""
+    one = ANCHORS[action_space_name]
+    return one if robots == 1 else f"per robot, robot0 first, as in the actions: {one}"
+
 
 CONTROLLERS = {("OSC_POSE", "delta"): "osc_delta", ("JOINT_POSITION", "absolute"): "joint_position"}
 """(controller type, input type) -> the action space it gives its actions."""
@@ -61,6 +69,12 @@ ENV_SETS = frozenset(
 def file_obs_name(name: str) -> str:
     """The name of an env observation in a robomimic file (``object-state`` -> ``object``)."""
     return ENV_TO_FILE_OBS.get(name, name)
+
+
+def robot_names(env_kwargs: Mapping[str, Any]) -> list[str]:
+    """The ``robots`` of ``robosuite.make``'s arguments, as a list (robosuite takes a string too)."""
+    robots = env_kwargs.get("robots", ["Panda"])
+    return [robots] if isinstance(robots, str) else list(robots)
 
 
 def env_obs_name(name: str) -> str:
@@ -116,6 +130,7 @@ def make_env_args(
         image_size,
         horizon or default_horizon(task),
         control_freq,
+        robots=robot_count(task),
     )
     return {"env_name": task, "type": ROBOSUITE, "env_kwargs": kwargs}
 
@@ -148,10 +163,12 @@ def dataset_env(env_args: Mapping[str, Any]) -> DatasetEnv:
     if env_args.get("type", ROBOSUITE) != ROBOSUITE:
         raise ValueError(f"env_args type {env_args['type']} is not robosuite ({ROBOSUITE})")
     task, kwargs = env_args["env_name"], dict(env_args["env_kwargs"])
-    robots = kwargs.get("robots", ["Panda"])
-    robots = [robots] if isinstance(robots, str) else list(robots)
-    if len(robots) != 1:
-        raise ValueError(f"env_kwargs robots {robots}: one robot is supported")
+    robots = robot_names(kwargs)
+    if len(robots) != robot_count(task) or len(set(robots)) != 1:
+        raise ValueError(
+            f"env_kwargs robots {robots}: one robot is supported for {task} (two-arm tasks: "
+            "two of one model)"
+        )
     if "action_space" in kwargs:  # format 1: the project's own env arguments
         return DatasetEnv(
             task=task,

@@ -27,6 +27,7 @@ from rcp_modules.data.env_meta import (
     dataset_env,
     env_obs_name,
     file_obs_name,
+    robot_names,
 )
 from rcp_modules.envs.action_spaces import GRIPPER_OPEN, action_space, gripper_state
 from rcp_modules.keys import ANCHOR_NAME, IMAGE_SUFFIX
@@ -277,6 +278,7 @@ def read_robomimic(
     if not path.is_file():
         raise DatasetError(f"{path}: no such file")
     names = demo_names(path, split)
+    robots = len(robot_names(read_env_args(path).get("env_kwargs", {})))
     episodes = []
     with h5py.File(path, "r") as f:
         data = f["data"]
@@ -284,12 +286,12 @@ def read_robomimic(
             if name not in data:
                 raise dataset_error(path, name, None, "listed in the mask but missing from 'data'")
             episodes.append(
-                _read_demo(path, data[name], name, obs_keys, action_space_name, with_states)
+                _read_demo(path, data[name], name, obs_keys, action_space_name, with_states, robots)
             )
     return episodes
 
 
-def _read_demo(path, group, name, obs_keys, action_space_name, with_states) -> Episode:
+def _read_demo(path, group, name, obs_keys, action_space_name, with_states, robots) -> Episode:
     for key in ("obs", "actions"):
         if key not in group:
             raise dataset_error(
@@ -333,7 +335,9 @@ def _read_demo(path, group, name, obs_keys, action_space_name, with_states) -> E
             )
     wants_anchor = obs_keys is None or ANCHOR_NAME in keys
     if wants_anchor and ANCHOR_NAME not in obs and action_space_name is not None:
-        obs[ANCHOR_NAME] = derive_anchor(path, name, group["obs"], actions, action_space_name)
+        obs[ANCHOR_NAME] = derive_anchor(
+            path, name, group["obs"], actions, action_space_name, robots
+        )
     rewards = (
         _checked(path, name, "rewards", group["rewards"][()], n)
         if "rewards" in group
@@ -378,23 +382,37 @@ def _checked(path, demo, key, value, n, keep_precision: bool = False) -> np.ndar
     return value
 
 
-def derive_anchor(path, demo, obs_group, actions: np.ndarray, action_space_name: str) -> np.ndarray:
-    """The anchor of a file that does not store one: the robot state + the gripper state that
-    the previous commands left (:func:`gripper_state`, as the env computes it)."""
+def previous_gripper_states(commands: np.ndarray) -> list[float]:
+    """The gripper state before each step of a demo, from its gripper commands ``[T]``."""
+    states = [GRIPPER_OPEN]
+    for command in commands[:-1]:
+        states.append(gripper_state(command, states[-1]))
+    return states
+
+
+def derive_anchor(
+    path, demo, obs_group, actions: np.ndarray, action_space_name: str, robots: int = 1
+) -> np.ndarray:
+    """The anchor of a file that does not store one: per robot, its state + the gripper state
+    that the previous commands left (:func:`gripper_state`, as the env computes it)."""
     space = action_space(action_space_name)
-    previous_gripper = [GRIPPER_OPEN]
-    for command in actions[:-1, -1]:
-        previous_gripper.append(gripper_state(command, previous_gripper[-1]))
-    if action_space_name == "joint_position":
-        if "robot0_joint_pos" not in obs_group:
+    width = actions.shape[1] // robots  # each robot's arm + gripper
+    anchors = []
+    for robot in range(robots):
+        prefix = f"robot{robot}_"
+        grippers = previous_gripper_states(actions[:, (robot + 1) * width - 1])
+        if action_space_name != "joint_position":
+            anchors.append(np.stack([space.anchor({}, g) for g in grippers]))
+            continue
+        key = f"{prefix}joint_pos"
+        if key not in obs_group:
             raise dataset_error(
-                path, demo, "obs/robot0_joint_pos", "needed to derive the joint-position anchor"
+                path, demo, f"obs/{key}", "needed to derive the joint-position anchor"
             )
-        joints = obs_group["robot0_joint_pos"][()]
-        return np.stack(
-            [
-                space.anchor({"robot0_joint_pos": q}, g)
-                for q, g in zip(joints, previous_gripper, strict=True)
-            ]
+        joints = obs_group[key][()]
+        anchors.append(
+            np.stack(
+                [space.anchor({key: q}, g, prefix) for q, g in zip(joints, grippers, strict=True)]
+            )
         )
-    return np.stack([space.anchor({}, g) for g in previous_gripper])
+    return np.concatenate(anchors, axis=-1)  # [T, robots * width]

@@ -16,6 +16,11 @@ def yaw_matrix(yaw: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def fold(angle: float, period: float = 2 * np.pi) -> float:
+    """``angle`` folded into ``[-period/2, period/2)``."""
+    return (angle + period / 2) % period - period / 2
+
+
 def square_yaw(body_mat: np.ndarray) -> float:
     """The object's yaw folded into [-pi/4, pi/4] (a square face is graspable every 90 degrees)."""
     yaw = np.arctan2(body_mat[1, 0], body_mat[0, 0])
@@ -24,7 +29,11 @@ def square_yaw(body_mat: np.ndarray) -> float:
 
 @dataclass
 class Waypoint:
-    """Move the grip site to ``position(env)`` (re-read each step) with the gripper at ``gripper``."""
+    """Move the grip site to ``position()`` (re-read each step) with the gripper at ``gripper``.
+
+    Two-arm experts' ``position()`` gives one target per arm, ``[2, 3]``: the waypoint is reached
+    once every arm is within ``tolerance``.
+    """
 
     position: Callable[[], np.ndarray]
     gripper: float
@@ -75,41 +84,61 @@ class ScriptedExpert:
     def done(self) -> bool:
         return self._index >= len(self.plan)
 
-    def act(self) -> np.ndarray:
-        """The next action: the arm command of the env's action space + gripper command."""
-        wp = self.plan[min(self._index, len(self.plan) - 1)]
-        self.controller.update(force=True)
-        target = wp.position()
-        error = target - self.controller.ref_pos
-        if np.linalg.norm(error) < wp.tolerance or self._steps >= wp.max_steps:
+    @property
+    def waypoint(self) -> Waypoint:
+        return self.plan[min(self._index, len(self.plan) - 1)]
+
+    def advance(self, reached: bool) -> None:
+        """Count a step at the waypoint; move on once it is reached and held, or timed out."""
+        wp = self.waypoint
+        if reached or self._steps >= wp.max_steps:
             if self._held >= wp.hold:
                 self._index += 1
                 self._held, self._steps = 0, 0
             else:
                 self._held += 1
         self._steps += 1
+
+    def cartesian_step(self, error: np.ndarray) -> np.ndarray:
+        """The grip site's motion this step towards a target ``error`` away: at most ``speed``,
+        plus noise."""
         step = error * min(1.0, self.speed / max(np.linalg.norm(error), 1e-9))
-        step = step + self.rng.normal(0.0, self.noise, 3)
-        target_mat = yaw_matrix(self.yaw) @ self.down
+        return step + self.rng.normal(0.0, self.noise, 3)
+
+    def arm_command(self, controller, dpos: np.ndarray, target_mat: np.ndarray) -> np.ndarray:
+        """The arm's command, in the env's action space, that moves its grip site by ``dpos``
+        towards the orientation ``target_mat``."""
         if self.env.action_space_name == "osc_delta":
-            return np.concatenate([self.osc_delta(step, target_mat), [wp.gripper]])
-        return np.concatenate([self.joint_targets(step, target_mat), [wp.gripper]])
+            return osc_delta(controller, dpos, target_mat)
+        return joint_targets(controller, dpos, target_mat)
 
-    def osc_delta(self, dpos: np.ndarray, target_mat: np.ndarray) -> np.ndarray:
-        """OSC_POSE's normalised delta that moves the grip site by ``dpos`` towards ``target_mat``."""
-        ctrl = self.controller
-        dori = np.clip(orientation_error(target_mat, ctrl.ref_ori_mat), -0.1, 0.1)
-        if ctrl.input_ref_frame == "base":
-            dpos, dori = ctrl.origin_ori.T @ dpos, ctrl.origin_ori.T @ dori
-        scale = np.abs(ctrl.output_max - ctrl.output_min) / np.abs(ctrl.input_max - ctrl.input_min)
-        return np.clip(np.concatenate([dpos, dori]) / scale, ctrl.input_min, ctrl.input_max)
+    def act(self) -> np.ndarray:
+        """The next action: the arm command of the env's action space + gripper command."""
+        wp = self.waypoint
+        self.controller.update(force=True)
+        error = wp.position() - self.controller.ref_pos
+        self.advance(np.linalg.norm(error) < wp.tolerance)
+        step = self.cartesian_step(error)
+        target_mat = yaw_matrix(self.yaw) @ self.down
+        return np.concatenate([self.arm_command(self.controller, step, target_mat), [wp.gripper]])
 
-    def joint_targets(
-        self, dpos: np.ndarray, target_mat: np.ndarray, damping: float = 0.05
-    ) -> np.ndarray:
-        ctrl = self.controller
-        dori = np.clip(orientation_error(target_mat, ctrl.ref_ori_mat), -0.1, 0.1)
-        jac = ctrl.J_full  # [6, n_joints]
-        twist = np.concatenate([dpos, dori])
-        dq = jac.T @ np.linalg.solve(jac @ jac.T + damping**2 * np.eye(6), twist)
-        return ctrl.joint_pos + dq
+
+def osc_delta(ctrl, dpos: np.ndarray, target_mat: np.ndarray) -> np.ndarray:
+    """OSC_POSE's normalised delta that moves the grip site by ``dpos`` towards ``target_mat``."""
+    dori = np.clip(orientation_error(target_mat, ctrl.ref_ori_mat), -0.1, 0.1)
+    if ctrl.input_ref_frame == "base":
+        dpos, dori = ctrl.origin_ori.T @ dpos, ctrl.origin_ori.T @ dori
+    scale = np.abs(ctrl.output_max - ctrl.output_min) / np.abs(ctrl.input_max - ctrl.input_min)
+    return np.clip(np.concatenate([dpos, dori]) / scale, ctrl.input_min, ctrl.input_max)
+
+
+def joint_targets(
+    ctrl, dpos: np.ndarray, target_mat: np.ndarray, damping: float = 0.05
+) -> np.ndarray:
+    """Absolute joint targets that move the grip site by ``dpos`` towards ``target_mat``, by damped
+    least squares on the arm Jacobian."""
+    dori = np.clip(orientation_error(target_mat, ctrl.ref_ori_mat), -0.1, 0.1)
+    jac = ctrl.J_full  # [6, n_joints]
+    twist = np.concatenate([dpos, dori])
+    dq = jac.T @ np.linalg.solve(jac @ jac.T + damping**2 * np.eye(6), twist)
+    return ctrl.joint_pos + dq

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rcp_modules.data.experts.base import CLOSE, OPEN, ScriptedExpert, Waypoint
+from rcp_modules.data.experts.base import CLOSE, OPEN, ScriptedExpert, Waypoint, fold
 
 GRASP_YAWS = (np.radians(-95.0), np.radians(185.0))
 """The range of gripper yaws (from its reset orientation) the wrist reaches above the nut."""
@@ -25,11 +25,6 @@ ALIGNED_XY = 0.005
 
 def body_yaw(body_mat: np.ndarray) -> float:
     return float(np.arctan2(body_mat[1, 0], body_mat[0, 0]))
-
-
-def fold(angle: float, period: float = 2 * np.pi) -> float:
-    """``angle`` folded into ``[-period/2, period/2)``."""
-    return (angle + period / 2) % period - period / 2
 
 
 def grasp_and_place_yaws(nut_yaw: float) -> tuple[float, float]:
