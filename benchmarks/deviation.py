@@ -81,11 +81,16 @@ def save_figure(rows: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, (left, right) = plt.subplots(1, 2, figsize=(9, 3.2))
+    tasks = list(dict.fromkeys(row["task"] for row in rows))
     for row in rows:
-        label = f"{row['policy']} ({row['run']})"
+        style = {
+            "color": f"C{tasks.index(row['task'])}",
+            "linestyle": "-" if row["policy"] == "rcp" else "--",
+            "label": f"{row['policy'].upper()}, {row['task']} (seed {row['seed']})",
+        }
         bins = len(row["by_progress"])
-        left.plot([(i + 0.5) / bins for i in range(bins)], row["by_progress"], label=label)
-        right.plot(range(len(row["by_chunk_step"])), row["by_chunk_step"], label=label)
+        left.plot([(i + 0.5) / bins for i in range(bins)], row["by_progress"], **style)
+        right.plot(range(len(row["by_chunk_step"])), row["by_chunk_step"], **style)
     left.set_xlabel("episode progress")
     left.set_ylabel("L2 deviation, executed action (arm)")
     right.set_xlabel("chunk entry h")
