@@ -3,21 +3,26 @@
     python export/to_onnx.py --depth 2                                  # untrained small preset
     python export/to_onnx.py --depth 2 --preset base --obs rgb          # untrained, one camera
     python export/to_onnx.py --checkpoint outputs/<run>/checkpoint.pt --depth 2 --verify
+    python export/to_onnx.py --checkpoint outputs/<run>/checkpoint.pt --quantize int8 --verify
 
 Writes ``<out>.onnx`` and ``<out>.json`` (inputs, output, opset, parity, latency). ``--verify``
 compares onnxruntime with PyTorch on 100 random and 100 dataset observations at batch 1 and 8
-and exits non-zero above 1e-4 (raw action units). Docs: docs/export.md.
+and exits non-zero above 1e-4 (raw action units). ``--quantize int8`` also writes
+``<out>_int8.onnx`` and ``<out>_int8.json`` (onnxruntime's dynamic quantization, its parity
+in action units, eager, fp32 and int8 timed in one run). Docs: docs/export.md.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "recipes" / "config"
 TOLERANCE = 1e-4
 N_OBSERVATIONS = 100
+QUANTIZATIONS = ("int8",)  # rcp_modules.deploy.quantize.QUANTIZATIONS, without importing torch
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -42,6 +47,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--threads", type=int, help="torch and onnxruntime threads (default: torch's)"
     )
     parser.add_argument("--timing-calls", type=int, default=200, help="timed calls per runtime")
+    parser.add_argument(
+        "--quantize", choices=QUANTIZATIONS, help="also write <out>_int8.onnx (dynamic int8)"
+    )
     return parser.parse_args(argv)
 
 
@@ -58,7 +66,11 @@ def main(argv: list[str] | None = None) -> int:
     import torch
     from omegaconf import OmegaConf
 
-    from rcp_modules.deploy.onnx_export import export_and_check, random_observations
+    from rcp_modules.deploy.onnx_export import (
+        export_and_check,
+        quantized_path,
+        random_observations,
+    )
     from rcp_modules.train.trainer import load_policy
 
     if args.threads:
@@ -113,23 +125,43 @@ def main(argv: list[str] | None = None) -> int:
         threads=args.threads,
         timing_calls=args.timing_calls,
         tolerance=TOLERANCE,
+        quantize=args.quantize,
     )
+    if args.quantize:
+        print_record(json.loads(out.with_suffix(".json").read_text()), out, depth)
+        out = quantized_path(out, args.quantize)
+    print_record(record, out, depth)
+    return 0
+
+
+def print_record(record: dict, out: Path, depth: int) -> None:
+    """What a record says, in a few lines."""
     inputs = ", ".join(f"{i['name']} {i['shape']} {i['dtype']}" for i in record["inputs"])
-    print(f"wrote {out} (opset {record['opset']}, depth {depth} of {record['model_depth']})")
+    kind = f", {record['quantization']['type']}" if "quantization" in record else ""
+    print(f"wrote {out} (opset {record['opset']}, depth {depth} of {record['model_depth']}{kind})")
     print(f"  inputs: {inputs}")
     print(f"  output: {record['output']['name']} {record['output']['shape']}")
     if "max_abs_err" in record:
-        sources = ", ".join(f"{s} {p['n']}" for s, p in record["parity"]["sources"].items())
-        print(f"  parity: max abs err {record['max_abs_err']:.2e} ({sources}; batch 1 and 8)")
+        sources = record["parity"]["sources"]
+        listed = ", ".join(f"{s} {p['n']}" for s, p in sources.items())
+        spread = max(p["max_err_over_action_std"] for p in sources.values())
+        print(
+            f"  parity: max abs err {record['max_abs_err']:.2e} raw action units, "
+            f"{spread:.2e} of the action std ({listed}; batch 1 and 8)"
+        )
     if "latency_batch1" in record:
         t = record["latency_batch1"]
+        fp32 = (
+            f", {t['speedup_over_fp32']:.2f}x over fp32 {t['onnxruntime_fp32_ms']:.2f} ms"
+            if "onnxruntime_fp32_ms" in t
+            else ""
+        )
         print(
             f"  batch 1: torch eager {t['torch_eager_ms']:.2f} ms, onnxruntime "
-            f"{t['onnxruntime_ms']:.2f} ms per chunk ({t['speedup']:.2f}x, "
+            f"{t['onnxruntime_ms']:.2f} ms per chunk ({t['speedup']:.2f}x{fp32}, "
             f"{t['onnxruntime_intra_op_threads']} threads, median of {t['timed_calls']} calls)"
         )
     print(f"  record: {out.with_suffix('.json')}")
-    return 0
 
 
 def run(argv: list[str] | None = None) -> int:

@@ -248,6 +248,21 @@ def test_cli_verifies_a_checkpoint_and_writes_the_record(checkpoint, demos, tmp_
     assert "parity: max abs err" in printed and "onnxruntime" in printed
 
 
+def test_cli_quantize_int8_writes_both_models(checkpoint, demos, tmp_path, capsys):
+    out = tmp_path / "policy.onnx"
+    args = ["--checkpoint", str(checkpoint), "--verify", "--data", str(demos), "--out", str(out)]
+    assert load_cli().run([*args, "--quantize", "int8", "--timing-calls", "8"]) == 0
+    fp32 = json.loads(out.with_suffix(".json").read_text())
+    int8 = json.loads((tmp_path / "policy_int8.json").read_text())
+    assert "quantization" not in fp32 and fp32["max_abs_err"] <= TOLERANCE
+    assert int8["quantization"]["type"] == "int8" and int8["model"] == "policy_int8.onnx"
+    assert set(int8["parity"]["sources"]) == {"random", "dataset"}
+    assert int8["parity"]["units"] == "raw action" and int8["max_abs_err"] > 0
+    assert int8["latency_batch1"]["onnxruntime_fp32_ms"] == fp32["latency_batch1"]["onnxruntime_ms"]
+    printed = capsys.readouterr().out
+    assert f"wrote {tmp_path / 'policy_int8.onnx'}" in printed and "over fp32" in printed
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [

@@ -9,6 +9,7 @@ output holds the coarse anchors of that level, at the timesteps ``tree.output_in
 from __future__ import annotations
 
 import contextlib
+import inspect
 import io
 import json
 import logging
@@ -49,9 +50,12 @@ class FixedDepthCascade(nn.Module):
 
 
 def random_observations(
-    policy: RecursiveCascadePolicy, n: int, generator: torch.Generator | None = None
+    policy: nn.Module, n: int, generator: torch.Generator | None = None
 ) -> list[Tensor]:
-    """``n`` raw observations per input (``in_keys`` order), drawn around the policy's statistics."""
+    """``n`` raw observations per input (``in_keys`` order), drawn around the policy's statistics.
+
+    ``policy``: a ``RecursiveCascadePolicy`` or an ``ACTPolicy`` (``input_shapes()``,
+    ``normalizers`` and ``action_normalizer``)."""
     normalizers = policy.normalizers
     inputs = []
     for key, (shape, dtype) in policy.input_shapes().items():
@@ -83,16 +87,34 @@ def graph_metadata(policy: RecursiveCascadePolicy, depth: int) -> dict[str, Any]
     }
 
 
-def export_onnx(policy: RecursiveCascadePolicy, path: str | os.PathLike, depth: int) -> Path:
-    """Write the depth-``depth`` cascade of ``policy`` (put in eval mode) to ``path``; checked."""
+def _batch_axes(module: nn.Module, n_inputs: int, batch) -> tuple:
+    """``dynamic_shapes`` with axis 0 of each input as ``batch``, for ``forward(*inputs)`` or
+    ``forward(a, b, ...)``."""
+    axes = tuple({0: batch} for _ in range(n_inputs))
+    parameters = inspect.signature(module.forward).parameters.values()
+    varargs = any(p.kind is inspect.Parameter.VAR_POSITIONAL for p in parameters)
+    return (axes,) if varargs else axes
+
+
+def export_graph(
+    module: nn.Module,
+    example: Sequence[Tensor],
+    path: str | os.PathLike,
+    input_names: Sequence[str],
+    output_name: str,
+    metadata: dict[str, Any] | None = None,
+) -> Path:
+    """Write ``module`` (put in eval mode) called on ``example`` to ``path`` as one checked graph.
+
+    Every input's first axis is the dynamic batch axis; ``example`` should hold a batch of 2
+    (``torch.export`` specialises 0 and 1). ``metadata`` lands in ``metadata_props`` under the
+    ``rcp.`` prefix, JSON-encoded.
+    """
     import onnx
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    module = FixedDepthCascade(policy, depth).eval()
-    names = [flat_name(key) for key in policy.in_keys]
     batch = torch.export.Dim(BATCH_AXIS, min=1, max=65536)
-    example = tuple(random_observations(policy, 2))  # batch 2: torch.export specialises 0 and 1
     tmp = path.with_name(f".{path.name}.tmp")
     logging.getLogger("onnx_ir").setLevel(logging.WARNING)  # per-initializer INFO lines
     with (
@@ -102,18 +124,18 @@ def export_onnx(policy: RecursiveCascadePolicy, path: str | os.PathLike, depth: 
     ):
         warnings.filterwarnings("ignore", message=".*will not be used, since it shares")
         program = torch.onnx.export(
-            module,
-            example,
+            module.eval(),
+            tuple(example),
             dynamo=True,
-            input_names=names,
-            output_names=[flat_name(ACTION_CHUNK)],
-            dynamic_shapes=(tuple({0: batch} for _ in names),),
+            input_names=list(input_names),
+            output_names=[output_name],
+            dynamic_shapes=_batch_axes(module, len(input_names), batch),
             opset_version=OPSET,
             external_data=False,
             verbose=False,
         )
     model = program.model_proto
-    for key, value in graph_metadata(policy, depth).items():
+    for key, value in (metadata or {}).items():
         entry = model.metadata_props.add()
         entry.key, entry.value = METADATA_PREFIX + key, json.dumps(value)
     onnx.checker.check_model(model, full_check=True)
@@ -125,6 +147,41 @@ def export_onnx(policy: RecursiveCascadePolicy, path: str | os.PathLike, depth: 
     return path
 
 
+def export_onnx(policy: RecursiveCascadePolicy, path: str | os.PathLike, depth: int) -> Path:
+    """Write the depth-``depth`` cascade of ``policy`` (put in eval mode) to ``path``; checked."""
+    module = FixedDepthCascade(policy, depth)
+    return export_graph(
+        module,
+        random_observations(policy, 2),
+        path,
+        [flat_name(key) for key in policy.in_keys],
+        flat_name(ACTION_CHUNK),
+        graph_metadata(policy, depth),
+    )
+
+
+def chunk_errors(
+    policy: RecursiveCascadePolicy,
+    run_onnx: RunOnnx,
+    observations: Sequence[Tensor],
+    depth: int,
+    batch: int,
+) -> np.ndarray:
+    """|onnxruntime - eager| of each raw chunk ``[N, k**depth, A]`` for ``observations``
+    (``in_keys`` order, ``[N, ...]``) run in batches of ``batch``.
+
+    Each runtime runs all its batches in turn: interleaving them makes each one's idle worker
+    threads spin against the other's.
+    """
+    policy.eval()
+    n = observations[0].shape[0]
+    batches = [[x[i : i + batch] for x in observations] for i in range(0, n, batch)]
+    with torch.inference_mode():
+        expected = [policy(*inputs, depth=depth).numpy() for inputs in batches]
+    got = [run_onnx(*(x.numpy() for x in inputs)) for inputs in batches]
+    return np.concatenate([np.abs(g - e) for g, e in zip(got, expected, strict=True)])
+
+
 def max_abs_error(
     policy: RecursiveCascadePolicy,
     run_onnx: RunOnnx,
@@ -132,41 +189,55 @@ def max_abs_error(
     depth: int,
     batch_sizes: Sequence[int] = (1, 8),
 ) -> dict[int, float]:
-    """Largest |onnxruntime - eager| over ``observations`` (``in_keys`` order, ``[N, ...]``), per batch size.
+    """Largest |onnxruntime - eager| over ``observations`` (``in_keys`` order, ``[N, ...]``), per batch size."""
+    return {
+        batch: float(chunk_errors(policy, run_onnx, observations, depth, batch).max())
+        for batch in batch_sizes
+    }
 
-    Each runtime
-    runs all its batches in turn: interleaving them makes each one's idle worker threads spin
-    against the other's.
-    """
-    policy.eval()
-    n = observations[0].shape[0]
-    errors = {}
-    for batch in batch_sizes:
-        batches = [[x[i : i + batch] for x in observations] for i in range(0, n, batch)]
-        with torch.inference_mode():
-            expected = [policy(*inputs, depth=depth).numpy() for inputs in batches]
-        got = [run_onnx(*(x.numpy() for x in inputs)) for inputs in batches]
-        errors[batch] = max(float(np.abs(g - e).max()) for g, e in zip(got, expected, strict=True))
-    return errors
+
+def parity(
+    policy: RecursiveCascadePolicy,
+    run_onnx: RunOnnx,
+    observations: dict[str, Sequence[Tensor]],
+    depth: int,
+    batch_sizes: Sequence[int] = (1, 8),
+) -> dict[str, dict[str, Any]]:
+    """Per named set of observations: its size, the largest raw-action error per batch size and
+    per action dimension (over every batch size), and that per-dimension error over the action's
+    training spread (``action_normalizer.std``)."""
+    std = policy.action_normalizer.std.numpy()
+    out = {}
+    for source, obs in observations.items():
+        errors = {b: chunk_errors(policy, run_onnx, obs, depth, b) for b in batch_sizes}
+        per_dim = np.max([e.max(axis=(0, 1)) for e in errors.values()], axis=0)  # [A]
+        out[source] = {
+            "n": int(obs[0].shape[0]),
+            "max_abs_err_by_batch": {b: float(e.max()) for b, e in errors.items()},
+            "max_abs_err_by_action_dim": per_dim.tolist(),
+            "max_err_over_action_std": float((per_dim / std).max()),
+        }
+    return out
 
 
 def median_ms(
-    policy: RecursiveCascadePolicy, run_onnx: RunOnnx, depth: int, calls: int = 200
+    policy: RecursiveCascadePolicy,
+    runtimes: dict[str, RunOnnx],
+    depth: int,
+    calls: int = 200,
 ) -> dict[str, float]:
-    """Median milliseconds per chunk at batch 1 for torch eager and onnxruntime (and the call
-    counts), on one random observation, with :func:`~rcp_modules.benchmarking.interleaved_median_ms`."""
+    """Median milliseconds per chunk at batch 1 for torch eager (``torch_eager_ms``) and each
+    named onnxruntime run (``<name>_ms``), and the call counts, on one random observation, timed
+    together with :func:`~rcp_modules.benchmarking.interleaved_median_ms`."""
     policy.eval()
     inputs = random_observations(policy, 1)
     arrays = [x.numpy() for x in inputs]
-    timed = interleaved_median_ms(
-        {
-            "torch_eager_ms": lambda: policy(*inputs, depth=depth),
-            "onnxruntime_ms": lambda: run_onnx(*arrays),
-        },
-        calls=calls,
-    )
+    runners = {"torch_eager_ms": lambda: policy(*inputs, depth=depth)}
+    for name, run in runtimes.items():
+        runners[f"{name}_ms"] = lambda run=run: run(*arrays)
+    timed = interleaved_median_ms(runners, calls=calls)
     medians = {name: t["median_ms"] for name, t in timed.items()}
-    counts = timed["onnxruntime_ms"]
+    counts = timed["torch_eager_ms"]
     return {**medians, "timed_calls": counts["timed_calls"], "warmup_calls": counts["warmup_calls"]}
 
 
@@ -193,6 +264,33 @@ def export_record(
     }
 
 
+def quantized_path(path: str | os.PathLike, quantization: str) -> Path:
+    """Where the ``quantization`` (e.g. ``"int8"``) model of ``path`` goes: ``<stem>_int8.onnx``."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}_{quantization}{path.suffix}")
+
+
+def _parity_entry(sources: dict[str, dict[str, Any]], tolerance: float | None) -> dict[str, Any]:
+    worst = max(e for p in sources.values() for e in p["max_abs_err_by_batch"].values())
+    return {
+        "max_abs_err": worst,
+        "parity": {
+            "tolerance": tolerance,
+            "units": "raw action",
+            "against": "PyTorch eager (fp32)",
+            "sources": sources,
+        },
+    }
+
+
+def _check_tolerance(record: dict[str, Any], path: Path, tolerance: float | None) -> None:
+    if tolerance is not None and record.get("max_abs_err", 0.0) > tolerance:
+        raise ValueError(
+            f"{path}: onnxruntime differs from PyTorch by {record['max_abs_err']:.3g} "
+            f"(> {tolerance:g}) in raw action units; see {path.with_suffix('.json')}"
+        )
+
+
 def export_and_check(
     policy: RecursiveCascadePolicy,
     path: str | os.PathLike,
@@ -201,44 +299,82 @@ def export_and_check(
     threads: int | None = None,
     timing_calls: int = 200,
     tolerance: float = 1e-4,
+    quantize: str | None = None,
+    quantized_tolerance: float | None = None,
 ) -> dict[str, Any]:
-    """Export, check parity on each named set of ``observations``, time both runtimes, and write
+    """Export, check parity on each named set of ``observations``, time the runtimes, and write
     the record to ``<path without .onnx>.json``; returns the record.
 
-    Raises ``ValueError`` when onnxruntime and eager differ by more than ``tolerance``.
+    With ``quantize="int8"`` the fp32 graph is also quantized (:func:`quantize_int8`) to
+    :func:`quantized_path`, checked against PyTorch alike and timed in the same interleaved run
+    as eager and fp32; its own record (``<stem>_int8.json``, with a ``quantization`` entry) is
+    the one returned. Raises ``ValueError`` when the fp32 graph differs from eager by more than
+    ``tolerance``, or the quantized one by more than ``quantized_tolerance`` (None: no bound);
+    the records are written first.
     """
     from rcp_modules.deploy.onnx_policy import OnnxPolicy
+    from rcp_modules.deploy.quantize import QUANTIZATIONS, quantize_int8
 
+    if quantize is not None and quantize not in QUANTIZATIONS:
+        raise ValueError(f"quantize must be one of {QUANTIZATIONS} or None, got {quantize!r}")
     path = export_onnx(policy, path, depth)
-    runtime = OnnxPolicy(path, threads)
-    extra: dict[str, Any] = {}
+    runtimes = {"onnxruntime": OnnxPolicy(path, threads)}
+    quantization = None
+    if quantize is not None:
+        int8_path = quantized_path(path, quantize)
+        quantization = quantize_int8(path, int8_path)
+        runtimes["onnxruntime_int8"] = OnnxPolicy(int8_path, threads)
+    extras: dict[str, dict[str, Any]] = {name: {} for name in runtimes}
     if observations:
-        parity = {
-            source: {
-                "n": int(obs[0].shape[0]),
-                "max_abs_err_by_batch": max_abs_error(policy, runtime.run, obs, depth),
-            }
-            for source, obs in observations.items()
-        }
-        worst = max(e for p in parity.values() for e in p["max_abs_err_by_batch"].values())
-        extra["max_abs_err"] = worst
-        extra["parity"] = {"tolerance": tolerance, "units": "raw action", "sources": parity}
+        for name, runtime in runtimes.items():
+            sources = parity(policy, runtime.run, observations, depth)
+            bound = tolerance if name == "onnxruntime" else quantized_tolerance
+            extras[name].update(_parity_entry(sources, bound))
     if timing_calls:
-        timing = median_ms(policy, runtime.run, depth, calls=timing_calls)
-        extra["latency_batch1"] = {
-            **timing,
-            "speedup": timing["torch_eager_ms"] / timing["onnxruntime_ms"],
+        timing = median_ms(
+            policy, {name: rt.run for name, rt in runtimes.items()}, depth, calls=timing_calls
+        )
+        common = {
+            "timed_calls": timing["timed_calls"],
+            "warmup_calls": timing["warmup_calls"],
             "torch_threads": torch.get_num_threads(),
-            "onnxruntime_intra_op_threads": runtime.threads,
+            "onnxruntime_intra_op_threads": runtimes["onnxruntime"].threads,
             "method": f"{TIMING_PROTOCOL}; torch eager under inference_mode, onnxruntime "
-            "CPUExecutionProvider with every graph optimisation",
+            "CPUExecutionProvider with every graph optimisation; every runtime in one run",
             "machine": machine(),
         }
-    record = export_record(policy, path, depth, runtime.input_descriptions(), **extra)
-    path.with_suffix(".json").write_text(json.dumps(record, indent=2))
-    if extra.get("max_abs_err", 0.0) > tolerance:
-        raise ValueError(
-            f"{path}: onnxruntime differs from PyTorch by {extra['max_abs_err']:.3g} "
-            f"(> {tolerance:g}) in raw action units; see {path.with_suffix('.json')}"
-        )
-    return record
+        eager, fp32 = timing["torch_eager_ms"], timing["onnxruntime_ms"]
+        extras["onnxruntime"]["latency_batch1"] = {
+            "torch_eager_ms": eager,
+            "onnxruntime_ms": fp32,
+            "speedup": eager / fp32,
+            **common,
+        }
+        if quantization is not None:
+            int8 = timing["onnxruntime_int8_ms"]
+            extras["onnxruntime_int8"]["latency_batch1"] = {
+                "torch_eager_ms": eager,
+                "onnxruntime_fp32_ms": fp32,
+                "onnxruntime_ms": int8,
+                "speedup": eager / int8,
+                "speedup_over_fp32": fp32 / int8,
+                **common,
+            }
+    records = {}
+    for name, runtime in runtimes.items():
+        extra = extras[name]
+        if name != "onnxruntime":
+            extra = {"quantization": quantization, **extra}
+            fp32_record = records["onnxruntime"]
+            if "max_abs_err" in fp32_record:
+                extra["fp32_max_abs_err"] = fp32_record["max_abs_err"]
+        record = export_record(policy, runtime.path, depth, runtime.input_descriptions(), **extra)
+        runtime.path.with_suffix(".json").write_text(json.dumps(record, indent=2))
+        records[name] = record
+    _check_tolerance(records["onnxruntime"], path, tolerance)
+    if quantization is None:
+        return records["onnxruntime"]
+    _check_tolerance(
+        records["onnxruntime_int8"], runtimes["onnxruntime_int8"].path, quantized_tolerance
+    )
+    return records["onnxruntime_int8"]

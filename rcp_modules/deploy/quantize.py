@@ -1,0 +1,165 @@
+"""int8 weights for an exported graph: onnxruntime's dynamic quantization of its matrix products.
+
+onnxruntime's dynamic quantizer handles ``MatMul`` (``MatMulInteger`` on uint8 activations
+quantized at run time and int8 weights), not ``Gemm``. The exported graphs are mostly ``Gemm``
+(every ``Linear`` on token rows), so :func:`quantize_int8` first folds constants (onnxruntime's
+basic optimisation: the QKV weight ``Concat``), rewrites each ``Gemm`` with a constant weight
+as ``MatMul`` + ``Add``, then quantizes every ``MatMul`` with a constant weight. At load,
+onnxruntime fuses each back into one ``DynamicQuantizeMatMul`` with its bias. Attention, layer
+norms, convolutions and element-wise nodes stay fp32.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import os
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rcp_modules.deploy.onnx_policy import METADATA_PREFIX
+
+INT8 = "int8"
+QUANTIZATIONS = (INT8,)
+QUANTIZER = "onnxruntime.quantization.quantize_dynamic"
+
+
+@contextlib.contextmanager
+def _quiet_quantizer() -> Iterator[None]:
+    """Silence the quantizer's root-logger advice ("consider pre-processing") for one call."""
+    logging.disable(logging.WARNING)
+    try:
+        yield
+    finally:
+        logging.disable(logging.NOTSET)
+
+
+def fold_constants(source: str | os.PathLike, target: str | os.PathLike) -> None:
+    """onnxruntime's basic (ONNX-standard) graph optimisations, constant folding included."""
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_BASIC
+    options.optimized_model_filepath = str(target)
+    options.log_severity_level = 3
+    ort.InferenceSession(str(source), options, providers=["CPUExecutionProvider"])
+
+
+def gemms_to_matmuls(model) -> int:
+    """Rewrite, in place, each ``Gemm`` whose weight is an initializer as ``MatMul`` (+ ``Add``
+    of its bias); returns how many were rewritten."""
+    from onnx import helper, numpy_helper
+
+    graph = model.graph
+    initializers = {i.name: i for i in graph.initializer}
+    nodes, rewritten = [], 0
+    for node in graph.node:
+        attributes = {a.name: helper.get_attribute_value(a) for a in node.attribute}
+        plain = (
+            node.op_type == "Gemm"
+            and node.input[1] in initializers
+            and attributes.get("alpha", 1.0) == 1.0
+            and attributes.get("beta", 1.0) == 1.0
+            and not attributes.get("transA", 0)
+        )
+        if not plain:
+            nodes.append(node)
+            continue
+        weight = node.input[1]
+        if attributes.get("transB", 0):
+            array = numpy_helper.to_array(initializers[weight])  # [N, K]
+            weight = f"{weight}_transposed"
+            if weight not in initializers:
+                initializers[weight] = numpy_helper.from_array(
+                    np.ascontiguousarray(array.T), weight
+                )
+                graph.initializer.append(initializers[weight])  # [K, N]
+        bias = node.input[2] if len(node.input) > 2 else ""
+        product = f"{node.output[0]}_matmul" if bias else node.output[0]
+        nodes.append(
+            helper.make_node("MatMul", [node.input[0], weight], [product], name=f"{node.name}_mm")
+        )
+        if bias:
+            nodes.append(
+                helper.make_node("Add", [product, bias], [node.output[0]], name=f"{node.name}_bias")
+            )
+        rewritten += 1
+    del graph.node[:]
+    graph.node.extend(nodes)
+    used = {name for node in graph.node for name in node.input}
+    kept = [i for i in graph.initializer if i.name in used]
+    del graph.initializer[:]
+    graph.initializer.extend(kept)
+    return rewritten
+
+
+def quantize_int8(
+    source: str | os.PathLike,
+    target: str | os.PathLike,
+    reduce_range: bool = True,
+    per_channel: bool = False,
+) -> dict[str, Any]:
+    """Write the int8 version of the fp32 graph ``source`` to ``target``; returns how it was made.
+
+    ``reduce_range`` keeps the weights to 7 bits: without it, CPUs without VNNI (AVX2, plain
+    AVX-512) saturate the uint8 x int8 products in int16 (an untrained base model on an AVX2 host:
+    0.21 action std of error against 0.025 with it). The graph's ``metadata_props`` are kept,
+    plus ``rcp.quantization``.
+    """
+    import onnx
+    from onnxruntime.quantization import QuantType, quantize_dynamic
+
+    target = Path(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    metadata = {
+        p.key: p.value for p in onnx.load(str(source), load_external_data=False).metadata_props
+    }
+    with tempfile.TemporaryDirectory(prefix="rcp-int8-") as workdir:
+        folded = Path(workdir) / "folded.onnx"
+        fold_constants(source, folded)
+        model = onnx.load(str(folded))
+        rewritten = gemms_to_matmuls(model)
+        matmuls = Path(workdir) / "matmul.onnx"
+        onnx.save_model(model, str(matmuls))
+        quantized = Path(workdir) / "int8.onnx"
+        with _quiet_quantizer():
+            quantize_dynamic(
+                str(matmuls),
+                str(quantized),
+                op_types_to_quantize=["MatMul"],
+                per_channel=per_channel,
+                reduce_range=reduce_range,
+                weight_type=QuantType.QInt8,
+            )
+        model = onnx.load(str(quantized))
+    del model.metadata_props[:]
+    for key, value in {**metadata, METADATA_PREFIX + "quantization": json.dumps(INT8)}.items():
+        entry = model.metadata_props.add()
+        entry.key, entry.value = key, value
+    onnx.checker.check_model(model)
+    quantized_nodes = sum(node.op_type == "MatMulInteger" for node in model.graph.node)
+    tmp = target.with_name(f".{target.name}.tmp")
+    try:
+        onnx.save_model(model, str(tmp))
+        os.replace(tmp, target)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return {
+        "type": INT8,
+        "method": "dynamic",
+        "quantizer": QUANTIZER,
+        "weights": f"int8, per {'channel' if per_channel else 'tensor'}, symmetric"
+        + (", 7-bit range (reduce_range)" if reduce_range else ""),
+        "activations": "uint8, per tensor, range computed at run time",
+        "op_types": ["MatMul"],
+        "gemms_rewritten_as_matmul": rewritten,
+        "quantized_matmuls": quantized_nodes,
+        "reduce_range": reduce_range,
+        "per_channel": per_channel,
+        "source_model": Path(source).name,
+    }
