@@ -1,13 +1,15 @@
-"""Success of a trained policy on the same evaluation seeds with PyTorch and with ONNX Runtime.
+"""Success of a trained policy on the same evaluation seeds with PyTorch and with ONNX Runtime
+(fp32, and int8 with ``--backends torch onnx onnx-int8``).
 
     python benchmarks/onnx_success.py outputs/results/lift_state_small [more run dirs ...] \
-        [--data outputs/demos/Lift_100_state_seed0.hdf5 ...]
+        [--data outputs/demos/Lift_100_state_seed0.hdf5 ...] [--backends torch onnx onnx-int8]
 
-For each run directory (a finished ``recipes/bc_rcp.py`` run), evaluates its checkpoint twice
-through the recipe (``resume=`` the finished run, so no training step is taken): once with
-``eval.backend=torch`` and once with ``eval.backend=onnx``, with the run's own evaluation
-settings. Prints successes, per-seed disagreements and wall time; the two results.json files
-land in ``<run>/eval_torch`` and ``<run>/eval_onnx``.
+For each run directory (a finished ``recipes/bc_rcp.py`` run), evaluates its checkpoint once per
+backend through the recipe (``resume=`` the finished run, so no training step is taken):
+``eval.backend=torch``, ``eval.backend=onnx``, and ``eval.backend=onnx eval.quantize=int8``,
+with the run's own evaluation settings and seeds. Prints successes, per-seed disagreements
+(each backend against the first, int8 also against fp32) and wall time; each results.json
+lands in ``<run>/eval_<backend>``.
 """
 
 from __future__ import annotations
@@ -23,11 +25,17 @@ import torch
 from rcp_modules.benchmarking import markdown_table
 
 ROOT = Path(__file__).resolve().parents[1]
+BACKENDS = {
+    "torch": ["eval.backend=torch"],
+    "onnx": ["eval.backend=onnx"],
+    "onnx-int8": ["eval.backend=onnx", "eval.quantize=int8"],
+}
+LABELS = {"torch": "torch", "onnx": "onnxruntime", "onnx-int8": "onnxruntime int8"}
 
 
 def evaluate(run: Path, backend: str, data: Path | None) -> dict:
     config = torch.load(run / "checkpoint.pt", weights_only=True)["config"]
-    out = run / f"eval_{backend}"
+    out = run / f"eval_{backend.replace('-', '_')}"
     command = [
         sys.executable,
         str(ROOT / "recipes" / "bc_rcp.py"),
@@ -36,7 +44,7 @@ def evaluate(run: Path, backend: str, data: Path | None) -> dict:
         f"model={config['model']['preset']}",
         f"train.steps={config['train']['steps']}",
         f"resume={run / 'checkpoint.pt'}",
-        f"eval.backend={backend}",
+        *BACKENDS[backend],
         "progress=false",
         f"hydra.run.dir={out}",
     ]
@@ -47,44 +55,53 @@ def evaluate(run: Path, backend: str, data: Path | None) -> dict:
     return json.loads((out / "results.json").read_text())
 
 
+def differing_seeds(a: dict, b: dict) -> list[int]:
+    """Seeds whose outcome differs between two evaluations of the same seeds."""
+    if a["episodes"]["seeds"] != b["episodes"]["seeds"]:
+        raise ValueError("the evaluations ran different seeds")
+    pairs = zip(a["episodes"]["success"], b["episodes"]["success"], strict=True)
+    return [s for s, (x, y) in zip(a["episodes"]["seeds"], pairs, strict=True) if x != y]
+
+
+def row(results: dict[str, dict]) -> list[object]:
+    """One table row: successes per backend, seeds that differ, wall times, parity."""
+    backends = list(results)
+    first = results[backends[0]]
+    cells: list[object] = [first["env"], first["obs"]]
+    cells += [f"{sum(r['episodes']['success'])}/{r['n_episodes']}" for r in results.values()]
+    cells += [len(differing_seeds(first, results[b])) for b in backends[1:]]
+    if "onnx" in results and "onnx-int8" in results:
+        cells.append(len(differing_seeds(results["onnx"], results["onnx-int8"])))
+    cells += [f"{r['eval_wall_s']:.0f}" for r in results.values()]
+    cells += [f"{r['onnx']['max_abs_err']:.1e}" for r in results.values() if "onnx" in r]
+    return cells
+
+
+def columns(backends: list[str]) -> list[str]:
+    names = ["task", "obs", *(LABELS[b] for b in backends)]
+    names += [f"seeds that differ, {LABELS[b]} vs {LABELS[backends[0]]}" for b in backends[1:]]
+    if "onnx" in backends and "onnx-int8" in backends:
+        names.append("seeds that differ, int8 vs fp32")
+    names += [f"{LABELS[b]} eval s" for b in backends]
+    names += [f"max abs err {LABELS[b]}" for b in backends if b != "torch"]
+    return names
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", type=Path, nargs="+")
     parser.add_argument(
         "--data", type=Path, nargs="*", help="demo file per run (default: the run's)"
     )
+    parser.add_argument("--backends", nargs="+", choices=list(BACKENDS), default=["torch", "onnx"])
     args = parser.parse_args()
     data = args.data or [None] * len(args.runs)
+    backends = list(dict.fromkeys(args.backends))
     rows = []
     for run, demos in zip(args.runs, data, strict=True):
-        results = {backend: evaluate(run, backend, demos) for backend in ("torch", "onnx")}
-        t, o = results["torch"], results["onnx"]
-        assert t["episodes"]["seeds"] == o["episodes"]["seeds"]
-        differ = [
-            s
-            for s, a, b in zip(
-                t["episodes"]["seeds"],
-                t["episodes"]["success"],
-                o["episodes"]["success"],
-                strict=True,
-            )
-            if a != b
-        ]
-        rows.append(
-            [
-                t["env"],
-                t["obs"],
-                f"{sum(t['episodes']['success'])}/{t['n_episodes']}",
-                f"{sum(o['episodes']['success'])}/{o['n_episodes']}",
-                len(differ),
-                f"{t['eval_wall_s']:.0f}",
-                f"{o['eval_wall_s']:.0f}",
-                f"{o['onnx']['max_abs_err']:.1e}",
-            ]
-        )
-    columns = ["task", "obs", "torch", "onnxruntime", "seeds that differ"]
-    columns += ["torch eval s", "onnx eval s", "max abs err"]
-    print(markdown_table(columns, rows))
+        results = {backend: evaluate(run, backend, demos) for backend in backends}
+        rows.append(row(results))
+    print(markdown_table(columns(backends), rows))
 
 
 if __name__ == "__main__":

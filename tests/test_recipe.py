@@ -104,6 +104,24 @@ def test_tiny_end_to_end_run_writes_all_outputs(tmp_path):
     assert steps[0] == 2 and steps[-1] == 8  # the stopped run's rows are kept
 
 
+def test_onnx_int8_evaluation(tmp_path):
+    """eval.quantize=int8: the run writes both graphs and acts with the int8 one."""
+    run_dir = tmp_path / "run"
+    overrides = [*SHORT_RUN, "eval.episodes=1", "eval.backend=onnx", "eval.quantize=int8"]
+    done = subprocess.run(
+        recipe_command(tmp_path, run_dir, *overrides), capture_output=True, text=True, timeout=600
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    results = json.loads((run_dir / "results.json").read_text())
+    assert results["quantize"] == "int8" and results["onnx"]["quantization"] == "int8"
+    assert results["onnx"]["model"] == str(run_dir / "policy_int8.onnx")
+    assert results["onnx"]["fp32_max_abs_err"] <= 1e-4 < results["onnx"]["max_abs_err"]
+    assert results["onnx"]["onnxruntime_fp32_ms"] > 0
+    for name in ("policy.onnx", "policy.json", "policy_int8.onnx", "policy_int8.json"):
+        assert (run_dir / name).is_file(), name
+    assert "backend=onnx+int8" in done.stdout
+
+
 def test_rgb_run_saves_evaluation_videos(tmp_path):
     run_dir = tmp_path / "run"
     command = recipe_command(
@@ -259,6 +277,11 @@ def test_wilson_interval_hand_values():
             lambda: EvalConfig(backend="tensorrt"),
             r"eval.backend must be one of \(.torch., .onnx.\)",
         ),
+        (
+            lambda: EvalConfig(backend="onnx", quantize="int4"),
+            r"eval.quantize must be null or one of \(.int8.,\)",
+        ),
+        (lambda: EvalConfig(quantize="int8"), "eval.quantize=int8 needs eval.backend=onnx"),
     ],
 )
 def test_out_of_range_config(make, match):

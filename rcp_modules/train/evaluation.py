@@ -18,6 +18,7 @@ from rcp_modules.policy.execution import TemporalEnsembleActor, chunk_executor
 
 EXECUTIONS = ("ensemble", "open_loop", "receding")
 BACKENDS = ("torch", "onnx")
+QUANTIZATIONS = ("int8",)  # rcp_modules.deploy.quantize.QUANTIZATIONS
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -138,10 +139,19 @@ class EvalConfig:
     video: bool = False
     video_episodes: int = 3
     backend: str = "torch"
+    quantize: str | None = None  # with backend onnx: act with the int8 graph
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
             raise ValueError(f"eval.backend must be one of {BACKENDS}, got {self.backend!r}")
+        if self.quantize is not None and self.quantize not in QUANTIZATIONS:
+            raise ValueError(
+                f"eval.quantize must be null or one of {QUANTIZATIONS}, got {self.quantize!r}"
+            )
+        if self.quantize is not None and self.backend != "onnx":
+            raise ValueError(
+                f"eval.quantize={self.quantize} needs eval.backend=onnx, got {self.backend!r}"
+            )
         if self.episodes < 1:
             raise ValueError(f"eval.episodes must be >= 1, got {self.episodes}")
         if self.workers < 1 or self.workers > self.episodes:

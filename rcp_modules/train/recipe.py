@@ -21,7 +21,7 @@ from rcp_modules.data.buffer import load_windows, make_replay_buffer
 from rcp_modules.data.collect import CollectConfig, collect
 from rcp_modules.data.env_meta import env_obs_name
 from rcp_modules.data.robomimic import demo_names
-from rcp_modules.deploy.onnx_export import export_and_check, random_observations
+from rcp_modules.deploy.onnx_export import export_and_check, quantized_path, random_observations
 from rcp_modules.keys import ANCHOR_NAME, camera_name
 from rcp_modules.policy.presets import RCPConfig, preset
 from rcp_modules.train.dataset_config import configure_from_dataset, explicit_keys
@@ -343,8 +343,14 @@ def run(
         onnx_path = out_dir / "policy.onnx"
         if main:
             export = export_and_check(
-                policy, onnx_path, policy.config.depth, {"random": random_observations(policy, 100)}
+                policy,
+                onnx_path,
+                policy.config.depth,
+                {"random": random_observations(policy, 100)},
+                quantize=eval_cfg.quantize,
             )
+        if eval_cfg.quantize:
+            onnx_path = quantized_path(onnx_path, eval_cfg.quantize)
         dist.barrier()
     start = time.perf_counter()
     part = evaluate_policy(
@@ -376,6 +382,7 @@ def run(
         "model": cfg.model.preset,
         "execution": eval_cfg.execution,
         "backend": eval_cfg.backend,
+        "quantize": eval_cfg.quantize,
         "world_size": dist.world_size,
         "global_batch_size": train_cfg.batch_size * dist.world_size,
         "demos": str(path),
@@ -383,11 +390,16 @@ def run(
         "episodes": {"seeds": result.seeds, "success": result.successes, "length": result.lengths},
     }
     if export is not None:
+        latency = export["latency_batch1"]
         results["onnx"] = {
             "model": str(onnx_path),
+            "quantization": eval_cfg.quantize,
             "max_abs_err": export["max_abs_err"],
-            **{k: export["latency_batch1"][k] for k in ("torch_eager_ms", "onnxruntime_ms")},
+            **{k: latency[k] for k in ("torch_eager_ms", "onnxruntime_ms")},
         }
+        if eval_cfg.quantize:
+            results["onnx"]["fp32_max_abs_err"] = export["fp32_max_abs_err"]
+            results["onnx"]["onnxruntime_fp32_ms"] = latency["onnxruntime_fp32_ms"]
     (out_dir / "results.json").write_text(json.dumps(results, indent=2))
     return results
 
@@ -396,7 +408,8 @@ def summary(results: dict[str, Any]) -> str:
     return (
         f"{results['env']} obs={results['obs']} policy={results.get('policy', 'rcp')} "
         f"model={results['model']} "
-        f"backend={results.get('backend', 'torch')}: success "
+        f"backend={results.get('backend', 'torch')}"
+        f"{'+' + results['quantize'] if results.get('quantize') else ''}: success "
         f"{results['success_rate']:.0%} ({sum(results['episodes']['success'])}/{results['n_episodes']}, "
         f"95% CI [{results['ci95_low']:.2f}, {results['ci95_high']:.2f}]), mean episode length "
         f"{results['mean_episode_length']:.1f}; {results['train_steps']} steps in {results['train_wall_s']:.0f} s, "
