@@ -1,31 +1,45 @@
-"""Latency per action chunk at batch 1: RCP (torch eager, onnxruntime) against TorchRL's ACT and
-Diffusion policies, the paper's Table B.2 protocol on this CPU.
+"""Latency per action chunk: RCP against TorchRL's ACT and Diffusion policies, each in torch eager
+and in onnxruntime, the paper's Table B.2 protocol on this CPU; RCP in int8; chunks per second
+for batches of parallel envs.
 
     python benchmarks/latency.py                 # writes docs/results/latency.{json,md,png}
-    python benchmarks/latency.py --quick         # H=16 only, fewer calls (a smoke run)
+    python benchmarks/latency.py --quick --out-dir /tmp/latency --onnx-dir /tmp/latency/onnx
+                                                 # H=16 only, fewer calls (a smoke run)
 
-Random weights, dummy observations in the Lift layout (state: end-effector pose, gripper, object
-state and the anchor; camera: one 224x224 image plus proprioception), batch 1, 50 warm-up and
-200 timed calls per model, median, every model in interleaved blocks (a pause before each
-block) so that machine drift hits all alike.
+Random weights, dummy observations in the Lift layout, batch 1, every model in interleaved blocks
+(a pause before each block) so that machine drift hits all alike: ratios are within one run.
+Observation sets (the recipe's ``obs=`` groups): ``state`` (end-effector pose, gripper, object
+state and the anchor), ``rgb`` (agentview and robot0_eye_in_hand at 84x84, centre crop 76, plus
+proprioception) and ``rgb224`` (agentview at 224x224, centre crop 200, plus proprioception).
 
-- RCP base (k=4), L=1/2/3 for H=4/16/64: eager, and onnxruntime on its export.
+- RCP base (k=4), L=1/2/3 for H=4/16/64: eager; onnxruntime on its export; for ``state``,
+  onnxruntime on its int8 quantization (``rcp_modules.deploy.quantize``).
 - TorchRL ``ACTModel`` at the paper's ACT size (hidden 512, 8 heads, 4 encoder / 7 decoder
-  layers, FFN 3200), chunk H, inference path (no CVAE encoder). It takes one flat vector: for
-  the camera variant, the same ResNet-18 trunk with global average pooling, timed with it.
-- TorchRL ``DiffusionActor``, 100 DDPM steps, denoising the flattened chunk with an MLP
-  (3 hidden layers of 2048, about RCP base's size without the ResNet); same camera features.
+  layers, FFN 3200), chunk H, at inference (latent at the prior mean, no CVAE encoder): eager
+  and onnxruntime (``rcp_modules.deploy.act_export``). It takes one flat vector: with cameras,
+  a ResNet-18 trunk per camera (same centre crop) with global average pooling, timed with it.
+- TorchRL ``DiffusionActor``, 100 DDPM steps, denoising the flattened chunk with an MLP (3
+  hidden layers of 2048, about RCP base's size without the ResNet); same camera features. Eager:
+  the actor itself; onnxruntime: its chain unrolled (``rcp_modules.deploy.diffusion_export``).
+  ``Diffusion (10 DDIM steps)``: a deterministic DDIM chain over 10 of the same 100 timesteps
+  with the same network (TorchRL's actor has no such sampler; eager is the same chain module).
+  Noise is drawn per call, as the actor draws it.
+- Batched chunks: RCP (fp32, int8) and ACT in onnxruntime, state, H=16, batches of 1, 8 and 64
+  (one observation per parallel env), chunks per second, in a run of their own.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import torch
+from omegaconf import OmegaConf
 from tensordict import TensorDict
-from torch import nn
+from torch import Tensor, nn
 
 from rcp_modules.benchmarking import (
     LIFT_PROPRIO,
@@ -36,86 +50,113 @@ from rcp_modules.benchmarking import (
     machine,
     sgemm_peak_gflops,
 )
-from rcp_modules.deploy.onnx_export import export_onnx, random_observations
+from rcp_modules.deploy.act_export import ACTChunk
+from rcp_modules.deploy.diffusion_export import DenoisingChain
+from rcp_modules.deploy.onnx_export import export_graph, export_onnx, random_observations
 from rcp_modules.deploy.onnx_policy import OnnxPolicy
 from rcp_modules.deploy.profiling import onnx_op_profile
+from rcp_modules.deploy.quantize import quantize_int8
 from rcp_modules.keys import camera_key, observation_key
 from rcp_modules.policy.cascade import RecursiveCascadePolicy
-from rcp_modules.policy.encoders import resnet18_trunk
+from rcp_modules.policy.encoders import centre_crop, resnet18_trunk
 from rcp_modules.policy.presets import preset
 
 ROOT = Path(__file__).resolve().parents[1]
 ACTION_DIM = 8
-IMAGE = (224, 224)
 DEPTHS = {4: 1, 16: 2, 64: 3}
+OBS_SETS = ("state", "rgb", "rgb224")
+BATCHES = (1, 8, 64)
+DIFFUSION_100, DIFFUSION_10 = "Diffusion (100 steps)", "Diffusion (10 DDIM steps)"
+EAGER, ORT, ORT_INT8 = "torch eager", "onnxruntime", "onnxruntime int8"
 FLOPS_NOTE = (
     "GFLOP/s counts matrix products, attention and convolutions as `torch.utils.flop_counter` "
     "does (direct-convolution FLOPs): onnxruntime's convolution kernels do fewer operations, so "
     "camera rows can show more than 100% of the sgemm peak. ACT and Diffusion rows have no "
-    "FLOP count."
+    "FLOP count; the int8 row counts its fp32 FLOPs."
 )
+
+Runner = Callable[[], object]
 
 
 def params(*modules: nn.Module) -> int:
     return sum(p.numel() for m in modules for p in m.parameters())
 
 
-class ImageFeatures(nn.Module):
-    """uint8 ``[B, 3, H, W]`` to ResNet-18 features ``[B, 512]`` (trunk + global average pool)."""
+def obs_config(name: str):
+    """The recipe's ``obs=<name>`` group: cameras, image size, crop."""
+    return OmegaConf.load(ROOT / "recipes" / "config" / "obs" / f"{name}.yaml")
 
-    def __init__(self) -> None:
+
+def describe(name: str) -> str:
+    cfg = obs_config(name)
+    if not cfg.cameras:
+        return f"{name}: " + ", ".join([*LIFT_STATE, "anchor"])
+    cams = " + ".join(cfg.cameras)
+    size = cfg.image_size
+    return f"{name}: {cams} at {size}x{size} (centre crop {cfg.crop}) + proprioception + anchor"
+
+
+class ImageFeatures(nn.Module):
+    """uint8 ``[B, 3, H, W]`` to ResNet-18 features ``[B, 512]`` (centre crop, trunk, average pool)."""
+
+    def __init__(self, crop: int | None) -> None:
         super().__init__()
+        self.crop = crop
         self.trunk = resnet18_trunk()
 
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
-        return self.trunk(image.float() / 255.0).mean(dim=(-2, -1))
+    def forward(self, image: Tensor) -> Tensor:
+        x = centre_crop(image, self.crop) if self.crop else image  # [B, 3, h, w]
+        return self.trunk(x.float() / 255.0).mean(dim=(-2, -1))  # [B, 512]
 
 
-def flat_observation(camera: bool):
-    """A flat observation vector (and the feature module that makes it) for ACT and Diffusion."""
-    if not camera:
-        dim = ACTION_DIM + sum(LIFT_STATE.values())  # the anchor plus every state entry
-        obs = torch.randn(1, dim)
-        return dim, (lambda: obs), None
-    features = ImageFeatures().eval()
-    proprio = torch.randn(1, ACTION_DIM + sum(LIFT_STATE[k] for k in LIFT_PROPRIO))
-    image = torch.randint(0, 256, (1, 3, *IMAGE), dtype=torch.uint8)
-    return proprio.shape[-1] + 512, lambda: torch.cat([proprio, features(image)], -1), features
+class FlatObservation(nn.Module):
+    """ACT's and Diffusion's input: proprioception ``[B, P]`` and each camera's features, concatenated."""
+
+    def __init__(self, cameras: int, crop: int | None) -> None:
+        super().__init__()
+        self.features = nn.ModuleList(ImageFeatures(crop) for _ in range(cameras))
+
+    def forward(self, proprio: Tensor, *images: Tensor) -> Tensor:
+        parts = [f(image) for f, image in zip(self.features, images, strict=True)]
+        return torch.cat([proprio, *parts], dim=-1)  # [B, P + 512 * cameras]
 
 
-def rcp_policy(depth: int, camera: bool) -> RecursiveCascadePolicy:
-    names = LIFT_PROPRIO if camera else tuple(LIFT_STATE)
+class FromObservation(nn.Module):
+    """``head(flat(observation inputs), *rest)``: one graph from raw inputs for ACT or a chain."""
+
+    def __init__(self, flat: FlatObservation, head: nn.Module) -> None:
+        super().__init__()
+        self.flat, self.head = flat, head
+        self.n_inputs = 1 + len(flat.features)
+
+    def forward(self, *inputs: Tensor) -> Tensor:
+        return self.head(self.flat(*inputs[: self.n_inputs]), *inputs[self.n_inputs :])
+
+
+def flat_inputs(obs: str, batch: int = 1) -> tuple[list[Tensor], list[str], int]:
+    """Dummy raw inputs for ACT and Diffusion, their graph names, and the flat vector's size."""
+    cfg = obs_config(obs)
+    names = LIFT_PROPRIO if cfg.cameras else tuple(LIFT_STATE)
+    proprio = torch.randn(batch, ACTION_DIM + sum(LIFT_STATE[k] for k in names))
+    size = (cfg.image_size, cfg.image_size)
+    images = [torch.randint(0, 256, (batch, 3, *size), dtype=torch.uint8) for _ in cfg.cameras]
+    input_names = ["proprio", *(f"{c}_image" for c in cfg.cameras)]
+    return [proprio, *images], input_names, proprio.shape[-1] + 512 * len(cfg.cameras)
+
+
+def rcp_policy(depth: int, obs: str) -> RecursiveCascadePolicy:
+    cfg = obs_config(obs)
+    names = LIFT_PROPRIO if cfg.cameras else tuple(LIFT_STATE)
     state = {observation_key(n): LIFT_STATE[n] for n in names}
-    cameras = {camera_key("agentview"): IMAGE} if camera else {}
-    return RecursiveCascadePolicy(preset("base", depth=depth), ACTION_DIM, state, cameras).eval()
+    cameras = {camera_key(c): (cfg.image_size, cfg.image_size) for c in cfg.cameras}
+    config = preset("base", depth=depth, image_crop=cfg.crop if cfg.cameras else None)
+    return RecursiveCascadePolicy(config, ACTION_DIM, state, cameras).eval()
 
 
-def build(horizon: int, camera: bool, out_dir: Path) -> tuple[dict, dict]:
-    """Runners and their facts (params, FLOPs, ONNX path) for one horizon and observation."""
-    from torchrl.modules import DiffusionActor
+def paper_act(obs_dim: int, horizon: int):
     from torchrl.modules.models import ACTModel
 
-    obs_name = "camera" if camera else "state"
-    runners, facts = {}, {}
-    policy = rcp_policy(DEPTHS[horizon], camera)
-    inputs = random_observations(policy, 1)
-    path = export_onnx(
-        policy, out_dir / f"latency_rcp_base_{obs_name}_h{horizon}.onnx", DEPTHS[horizon]
-    )
-    runtime = OnnxPolicy(path)
-    arrays = [x.numpy() for x in inputs]
-    flops = count_flops(lambda: policy(*inputs))
-    for backend, run in (
-        ("torch eager", lambda: policy(*inputs)),
-        ("onnxruntime", lambda: runtime.run(*arrays)),
-    ):
-        key = f"RCP base | {backend} | {obs_name} | {horizon}"
-        runners[key] = run
-        facts[key] = {"params": params(policy), "flops": flops, "onnx": str(path)}
-
-    obs_dim, observation, features = flat_observation(camera)
-    extra = (features,) if features is not None else ()
-    act = ACTModel(
+    return ACTModel(
         obs_dim,
         ACTION_DIM,
         horizon,
@@ -125,12 +166,12 @@ def build(horizon: int, camera: bool, out_dir: Path) -> tuple[dict, dict]:
         num_decoder_layers=7,
         dim_feedforward=3200,
     ).eval()
-    key = f"ACT | torch eager | {obs_name} | {horizon}"
-    runners[key] = lambda: act(observation())
-    facts[key] = {"params": params(act, *extra)}
 
-    chunk = horizon * ACTION_DIM
-    width = 2048
+
+def diffusion_actor(obs_dim: int, horizon: int):
+    from torchrl.modules import DiffusionActor
+
+    chunk, width = horizon * ACTION_DIM, 2048
     denoiser = nn.Sequential(
         nn.Linear(chunk + obs_dim + 1, width),
         nn.SiLU(),
@@ -140,34 +181,136 @@ def build(horizon: int, camera: bool, out_dir: Path) -> tuple[dict, dict]:
         nn.SiLU(),
         nn.Linear(width, chunk),
     )
-    diffusion = DiffusionActor(action_dim=chunk, score_network=denoiser, num_steps=100).eval()
-    key = f"Diffusion (100 steps) | torch eager | {obs_name} | {horizon}"
-    runners[key] = lambda: diffusion(TensorDict({"observation": observation()}, batch_size=[1]))
-    facts[key] = {"params": params(diffusion, *extra)}
+    return DiffusionActor(action_dim=chunk, score_network=denoiser, num_steps=100).eval()
+
+
+def ort_runner(runtime: OnnxPolicy, arrays: list[np.ndarray], noise: tuple | None = None) -> Runner:
+    """One onnxruntime call on ``arrays``, with fresh standard-normal ``noise`` of that shape."""
+    if noise is None:
+        return lambda: runtime.run(*arrays)
+    rng = np.random.default_rng(0)
+    return lambda: runtime.run(*arrays, rng.standard_normal(noise, dtype=np.float32))
+
+
+def build(horizon: int, obs: str, out_dir: Path) -> tuple[dict[str, Runner], dict]:
+    """Runners and their facts (params, FLOPs, ONNX path) for one horizon and observation set."""
+    runners, facts = {}, {}
+
+    def add(model: str, runtime: str, run: Runner, **fact) -> None:
+        key = f"{model} | {runtime} | {obs} | {horizon}"
+        runners[key], facts[key] = run, fact
+
+    stem = out_dir / f"latency_{obs}_h{horizon}"
+    policy = rcp_policy(DEPTHS[horizon], obs)
+    inputs = random_observations(policy, 1)
+    arrays = [x.numpy() for x in inputs]
+    path = export_onnx(policy, f"{stem}_rcp.onnx", DEPTHS[horizon])
+    fact = {"params": params(policy), "flops": count_flops(lambda: policy(*inputs))}
+    add("RCP base", EAGER, lambda: policy(*inputs), **fact)
+    add("RCP base", ORT, ort_runner(OnnxPolicy(path), arrays), **fact, onnx=str(path))
+    if obs == "state":
+        int8 = Path(f"{stem}_rcp_int8.onnx")
+        quantize_int8(path, int8)
+        add("RCP base", ORT_INT8, ort_runner(OnnxPolicy(int8), arrays), **fact, onnx=str(int8))
+
+    raw, names, obs_dim = flat_inputs(obs)
+    raw_arrays = [x.numpy() for x in raw]
+    cfg = obs_config(obs)
+    flat = FlatObservation(len(cfg.cameras), cfg.crop if cfg.cameras else None).eval()
+    act = FromObservation(flat, ACTChunk(paper_act(obs_dim, horizon))).eval()
+    path = export_graph(act, flat_inputs(obs, 2)[0], f"{stem}_act.onnx", names, "action_chunk")
+    fact = {"params": params(act)}
+    add("ACT", EAGER, lambda: act(*raw), **fact)
+    add("ACT", ORT, ort_runner(OnnxPolicy(path), raw_arrays), **fact, onnx=str(path))
+
+    actor = diffusion_actor(obs_dim, horizon)
+    fact = {"params": params(actor, flat)}
+    td = lambda: TensorDict({"observation": flat(*raw)}, batch_size=[1])  # noqa: E731
+    add(DIFFUSION_100, EAGER, lambda: actor(td()), **fact)
+    for model, chain in (
+        (DIFFUSION_100, DenoisingChain(actor, "ddpm")),
+        (DIFFUSION_10, DenoisingChain(actor, "ddim", steps=10)),
+    ):
+        graph = FromObservation(flat, chain).eval()
+        noise = (1, chain.noise_steps, chain.action_dim)
+        if model == DIFFUSION_10:
+            add(model, EAGER, lambda g=graph, n=noise: g(*raw, torch.randn(n)), **fact)
+        example = [*flat_inputs(obs, 2)[0], torch.randn(2, *noise[1:])]
+        path = f"{stem}_{'ddpm100' if model == DIFFUSION_100 else 'ddim10'}.onnx"
+        path = export_graph(graph, example, path, [*names, "noise"], "action")
+        add(model, ORT, ort_runner(OnnxPolicy(path), raw_arrays, noise), **fact, onnx=str(path))
     return runners, facts
 
 
-def goals(rows: dict, peak: float) -> list[tuple[str, float, bool]]:
-    def ms(model: str, backend: str, obs: str, h: int) -> float:
-        return rows[f"{model} | {backend} | {obs} | {h}"]["median_ms"]
+def batched_runners(out_dir: Path) -> dict[str, Runner]:
+    """RCP (fp32, int8) and ACT in onnxruntime at every batch size, state, H=16: ``model | batch``."""
+    rcp = OnnxPolicy(out_dir / "latency_state_h16_rcp.onnx")
+    rcp_int8 = OnnxPolicy(out_dir / "latency_state_h16_rcp_int8.onnx")
+    act = OnnxPolicy(out_dir / "latency_state_h16_act.onnx")
+    policy = rcp_policy(2, "state")
+    runners = {}
+    for batch in BATCHES:
+        arrays = [x.numpy() for x in random_observations(policy, batch)]
+        act_arrays = [x.numpy() for x in flat_inputs("state", batch)[0]]
+        runners[f"RCP base | {ORT} | {batch}"] = ort_runner(rcp, arrays)
+        runners[f"RCP base | {ORT_INT8} | {batch}"] = ort_runner(rcp_int8, arrays)
+        runners[f"ACT | {ORT} | {batch}"] = ort_runner(act, act_arrays)
+    return runners
 
-    rcp = lambda obs, h: ms("RCP base", "onnxruntime", obs, h)  # noqa: E731
+
+def goals(rows: dict, peak: float) -> list[tuple[str, float, bool]]:
+    def ms(model: str, runtime: str, obs: str, h: int) -> float | None:
+        row = rows.get(f"{model} | {runtime} | {obs} | {h}")
+        return None if row is None else row["median_ms"]
+
+    rcp = lambda obs, h, runtime=ORT: ms("RCP base", runtime, obs, h)  # noqa: E731
     out = []
-    if ("RCP base | onnxruntime | state | 16") in rows:
+    if rcp("state", 16) is not None:
+        act = ms("ACT", ORT, "state", 16) / rcp("state", 16)
+        out.append(
+            ("RCP onnxruntime >= 3x faster than ACT onnxruntime at H=16 (state)", act, act >= 3)
+        )
+        diff = ms(DIFFUSION_100, ORT, "state", 16) / rcp("state", 16)
+        out.append(
+            (
+                "RCP onnxruntime >= 30x faster than Diffusion (100 steps) onnxruntime at H=16 (state)",
+                diff,
+                diff >= 30,
+            )
+        )
+        int8 = rcp("state", 16, ORT_INT8)
+        gain = rcp("state", 16) / int8
+        out.append(("RCP int8 >= 1.5x faster than fp32 at H=16 (state)", gain, gain >= 1.5))
+        out.append(("RCP int8 state H=16 <= 3 ms", int8, int8 <= 3))
         out.append(("RCP state H=16 <= 3 ms", rcp("state", 16), rcp("state", 16) <= 3))
-        act16 = ms("ACT", "torch eager", "state", 16) / rcp("state", 16)
-        out.append(("RCP >= 2x faster than ACT at H=16 (state)", act16, act16 >= 2))
-        diff16 = ms("Diffusion (100 steps)", "torch eager", "state", 16) / rcp("state", 16)
-        out.append(("RCP >= 30x faster than Diffusion at H=16 (state)", diff16, diff16 >= 30))
-    if ("RCP base | onnxruntime | state | 4") in rows:
-        act4 = ms("ACT", "torch eager", "state", 4) / rcp("state", 4)
-        out.append(("RCP >= 2x faster than ACT at H=4 (state)", act4, act4 >= 2))
-    if ("RCP base | onnxruntime | state | 64") in rows:
+    if rcp("state", 64) is not None:
         out.append(("RCP state H=64 <= 10 ms", rcp("state", 64), rcp("state", 64) <= 10))
-        share = rows["RCP base | onnxruntime | state | 64"]["gflops"] / peak
+        share = rows[f"RCP base | {ORT} | state | 64"]["gflops"] / peak
         out.append(("RCP state H=64 >= 25% of the sgemm peak", share, share >= 0.25))
-    if ("RCP base | onnxruntime | camera | 16") in rows:
-        out.append(("RCP camera H=16 <= 15 ms", rcp("camera", 16), rcp("camera", 16) <= 15))
+    if rcp("rgb", 16) is not None:
+        out.append(
+            ("RCP rgb (84x84, 2 cameras) H=16 <= 10 ms", rcp("rgb", 16), rcp("rgb", 16) <= 10)
+        )
+    if rcp("rgb224", 16) is not None:
+        out.append(("RCP rgb224 H=16 <= 15 ms", rcp("rgb224", 16), rcp("rgb224", 16) <= 15))
+    return out
+
+
+def ratio_rows(rows: dict) -> list[dict]:
+    """Per observation set and H: how many times slower each baseline is than RCP, runtime by runtime."""
+    out = []
+    for key in rows:
+        model, runtime, obs, h = key.split(" | ")
+        if model != "RCP base" or runtime != ORT:
+            continue
+        entry = {"obs": obs, "H": int(h)}
+        for baseline in ("ACT", DIFFUSION_100, DIFFUSION_10):
+            for backend in (EAGER, ORT):
+                base = rows.get(f"{baseline} | {backend} | {obs} | {h}")
+                rcp = rows.get(f"RCP base | {backend} | {obs} | {h}")
+                if base and rcp:
+                    entry[f"{baseline} / RCP, {backend}"] = base["median_ms"] / rcp["median_ms"]
+        out.append(entry)
     return out
 
 
@@ -177,39 +320,125 @@ def plot(rows: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
-    for ax, obs in zip(axes, ("state", "camera"), strict=True):
+    fig, axes = plt.subplots(1, len(OBS_SETS), figsize=(15, 5), sharey=True)
+    labels = sorted({" | ".join(key.split(" | ")[:2]) for key in rows})
+    colors = dict(zip(labels, plt.get_cmap("tab20").colors, strict=False))
+    for ax, obs in zip(axes, OBS_SETS, strict=True):
         series = {}
         for key, row in rows.items():
             model, backend, row_obs, h = key.split(" | ")
             if row_obs == obs:
-                series.setdefault(f"{model} ({backend})", []).append((int(h), row["median_ms"]))
+                series.setdefault(f"{model} | {backend}", []).append((int(h), row["median_ms"]))
         for label, points in sorted(series.items()):
-            ax.plot(*zip(*sorted(points), strict=True), marker="o", label=label)
+            style = "--" if EAGER in label else "-"
+            ax.plot(
+                *zip(*sorted(points), strict=True),
+                style,
+                marker="o",
+                color=colors[label],
+                label=label.replace(" | ", " ("),
+            )
         ax.set_xscale("log", base=4)
         ax.set_yscale("log")
         ax.set_xlabel("chunk length H")
-        ax.set_title(f"{obs} observations, batch 1")
+        ax.set_title(f"{obs}, batch 1")
         ax.grid(alpha=0.3, which="both")
     axes[0].set_ylabel("ms per chunk (median)")
-    axes[1].legend(fontsize=8)
-    fig.tight_layout()
+    handles = {}
+    for ax in axes:
+        for handle, label in zip(*ax.get_legend_handles_labels(), strict=True):
+            handles.setdefault(f"{label})", handle)
+    fig.legend(handles.values(), handles.keys(), loc="lower center", ncol=4, fontsize=8)
+    fig.tight_layout(rect=(0, 0.14, 1, 1))
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
 
+def markdown(results: dict, calls: int, warmup: int, batch_calls: int) -> list[str]:
+    peak = results["sgemm_peak_gflops"]
+    lines = [
+        "# Latency per chunk (`python benchmarks/latency.py`)",
+        "",
+        f"{results['machine']}; torch {results['torch']}, onnxruntime {results['onnxruntime']}, "
+        f"{results['threads']} threads each; {results['protocol']}; {calls} timed and "
+        f"{warmup * 4} warm-up calls per model. fp32 sgemm peak (2048x2048 `torch.mm`): "
+        f"{peak:.0f} GFLOP/s.",
+        "",
+        "Observation sets:",
+        "",
+        *(f"- {describe(obs)}" for obs in OBS_SETS),
+        "",
+        "| model | runtime | obs | H | ms / chunk | ms / action | Hz / chunk | params | GFLOP/s (share of peak) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for key, row in results["rows"].items():
+        model, backend, obs, h = key.split(" | ")
+        rate = f"{row['gflops']:.0f} ({row['gflops'] / peak:.0%})" if "gflops" in row else ""
+        lines.append(
+            f"| {model} | {backend} | {obs} | {h} | {row['median_ms']:.2f} | "
+            f"{row['ms_per_action']:.3f} | {row['hz_per_chunk']:.0f} | {row['params'] / 1e6:.1f} M | {rate} |"
+        )
+    lines += ["", FLOPS_NOTE, "", "Baseline ms over RCP ms, each in the same runtime:", ""]
+    ratios = results["ratios"]
+    names = sorted({k for r in ratios for k in r if k not in ("obs", "H")})
+    lines += ["| obs | H | " + " | ".join(names) + " |", "|---|---|" + "---|" * len(names)]
+    for r in ratios:
+        cells = [f"{r[n]:.1f}x" if n in r else "" for n in names]
+        lines.append(f"| {r['obs']} | {r['H']} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        f"Chunks per second, state, H=16, onnxruntime, one observation per parallel env (a "
+        f"separate interleaved run, {batch_calls} timed calls each):",
+        "",
+        "| model | runtime | " + " | ".join(f"batch {b}" for b in BATCHES) + " |",
+        "|---|---|" + "---|" * len(BATCHES),
+    ]
+    table: dict[tuple[str, str], dict[int, float]] = {}
+    for key, row in results["batched"].items():
+        model, backend, batch = key.split(" | ")
+        table.setdefault((model, backend), {})[int(batch)] = row["chunks_per_s"]
+    for (model, backend), rates in table.items():
+        cells = " | ".join(f"{rates[b]:.0f}" for b in BATCHES)
+        lines.append(f"| {model} | {backend} | {cells} |")
+    lines += ["", "| goal | measured | holds |", "|---|---|---|"]
+    for g in results["goals"]:
+        if "peak" in g["goal"]:
+            value = f"{g['measured']:.1%}"
+        elif "faster" in g["goal"]:
+            value = f"{g['measured']:.2f}x"
+        else:
+            value = f"{g['measured']:.2f} ms"
+        lines.append(f"| {g['goal']} | {value} | {'yes' if g['holds'] else 'no'} |")
+    if "profile_h16" in results:
+        lines += [
+            "",
+            "Where RCP's H=16 onnxruntime time goes (onnxruntime profiler, kernel time):",
+            "",
+            "| operator | nodes | share |",
+            "|---|---|---|",
+        ]
+        lines += [
+            f"| {p['op']} | {p['nodes']} | {p['share']:.0%} |" for p in results["profile_h16"]
+        ]
+    lines += ["", "![latency](latency.png)", ""]
+    return lines
+
+
 def main() -> None:
+    import onnxruntime
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="H=16, 40 timed calls (smoke run)")
     parser.add_argument("--out-dir", type=Path, default=ROOT / "docs" / "results")
+    parser.add_argument("--onnx-dir", type=Path, default=ROOT / "outputs" / "onnx")
     args = parser.parse_args()
     horizons = [16] if args.quick else [4, 16, 64]
     calls, warmup = (40, 5) if args.quick else (200, 13)  # warm-up per block; 4 blocks
-    onnx_dir = ROOT / "outputs" / "onnx"
+    batch_calls = 20 if args.quick else 100
     runners, facts = {}, {}
-    for camera in (False, True):
+    for obs in OBS_SETS:
         for horizon in horizons:
-            r, f = build(horizon, camera, onnx_dir)
+            r, f = build(horizon, obs, args.onnx_dir)
             runners.update(r)
             facts.update(f)
     peak = sgemm_peak_gflops()
@@ -223,17 +452,24 @@ def main() -> None:
         if "flops" in row:
             row["gflops"] = row["flops"] / (t["median_ms"] * 1e-3) / 1e9
         rows[key] = row
+    batched = interleaved_median_ms(batched_runners(args.onnx_dir), calls=batch_calls, warmup=3)
+    for key, t in batched.items():
+        t["chunks_per_s"] = int(key.split(" | ")[-1]) * 1e3 / t["median_ms"]
     results = {
         "machine": machine(),
         "torch": torch.__version__,
+        "onnxruntime": onnxruntime.__version__,
         "threads": torch.get_num_threads(),
         "sgemm_peak_gflops": peak,
         "protocol": f"batch 1, random weights, dummy observations; {TIMING_PROTOCOL}",
+        "observations": {obs: describe(obs) for obs in OBS_SETS},
         "rows": rows,
+        "ratios": ratio_rows(rows),
+        "batched": batched,
         "goals": [{"goal": g, "measured": m, "holds": ok} for g, m, ok in goals(rows, peak)],
     }
     missed = any(not g["holds"] for g in results["goals"] if "RCP state" in g["goal"])
-    profile_key = "RCP base | onnxruntime | state | 16"
+    profile_key = f"RCP base | {ORT} | state | 16"
     if missed and profile_key in rows:
         results["profile_h16"] = [
             {"op": op, "nodes": n, "share": share}
@@ -242,39 +478,7 @@ def main() -> None:
     args.out_dir.mkdir(parents=True, exist_ok=True)
     (args.out_dir / "latency.json").write_text(json.dumps(results, indent=2))
     plot(rows, args.out_dir / "latency.png")
-    lines = [
-        "# Latency per chunk (`python benchmarks/latency.py`)",
-        "",
-        f"{results['machine']}; torch {results['torch']}, {results['threads']} threads (onnxruntime "
-        f"the same); {results['protocol']}; {calls} timed and {warmup * 4} warm-up calls per model. "
-        f"fp32 sgemm peak (2048x2048 `torch.mm`): {peak:.0f} GFLOP/s.",
-        "",
-        "| model | runtime | obs | H | ms / chunk | ms / action | Hz / chunk | params | GFLOP/s (share of peak) |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    for key, row in rows.items():
-        model, backend, obs, h = key.split(" | ")
-        rate = f"{row['gflops']:.0f} ({row['gflops'] / peak:.0%})" if "gflops" in row else ""
-        lines.append(
-            f"| {model} | {backend} | {obs} | {h} | {row['median_ms']:.2f} | "
-            f"{row['ms_per_action']:.3f} | {row['hz_per_chunk']:.0f} | {row['params'] / 1e6:.1f} M | {rate} |"
-        )
-    lines += ["", FLOPS_NOTE]
-    lines += ["", "| goal | measured | holds |", "|---|---|---|"]
-    for g in results["goals"]:
-        value = f"{g['measured']:.1%}" if "peak" in g["goal"] else f"{g['measured']:.2f}"
-        lines.append(f"| {g['goal']} | {value} | {'yes' if g['holds'] else 'no'} |")
-    if "profile_h16" in results:
-        lines += [
-            "",
-            "Where RCP's H=16 onnxruntime time goes (onnxruntime profiler, kernel time):",
-            "",
-        ]
-        lines += ["| operator | nodes | share |", "|---|---|---|"]
-        lines += [
-            f"| {p['op']} | {p['nodes']} | {p['share']:.0%} |" for p in results["profile_h16"]
-        ]
-    lines += ["", "![latency](latency.png)", ""]
+    lines = markdown(results, calls, warmup, batch_calls)
     (args.out_dir / "latency.md").write_text("\n".join(lines))
     print("\n".join(lines))
 

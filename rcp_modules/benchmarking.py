@@ -28,15 +28,24 @@ def markdown_table(columns: list[str], rows: list[list[object]]) -> str:
     return "\n".join("| " + " | ".join(str(cell) for cell in line) + " |" for line in lines)
 
 
+ISA_FLAGS = ("avx2", "avx512f", "avx512_vnni", "avx_vnni", "avx512_bf16", "amx_bf16", "amx_int8")
+"""The CPU flags that decide fp32, bf16 and int8 kernel speed, as ``/proc/cpuinfo`` names them."""
+
+
 def machine() -> str:
-    """A short description of this CPU, for benchmark records."""
+    """A short description of this CPU, for benchmark records (with its :data:`ISA_FLAGS`)."""
     name = platform.processor() or platform.machine()
+    flags: list[str] = []
     with contextlib.suppress(OSError):
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                name = line.split(":", 1)[1].strip()
-                break
-    return f"{name}, {os.cpu_count()} logical cores, {platform.system()} {platform.machine()}"
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+        name = next(
+            (line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")),
+            name,
+        )
+        present = next((set(line.split()) for line in lines if line.startswith("flags")), set())
+        flags = [flag for flag in ISA_FLAGS if flag in present]
+    described = f"{name}, {os.cpu_count()} logical cores, {platform.system()} {platform.machine()}"
+    return f"{described} ({' '.join(flags)})" if flags else described
 
 
 ROUNDS, PAUSE_S = 4, 0.5
