@@ -60,6 +60,7 @@ def test_int8_export_records_and_runs(policy, tmp_path):
     quantization = record["quantization"]
     assert quantization["type"] == "int8" and quantization["method"] == "dynamic"
     assert quantization["source_model"] == "policy.onnx" and quantization["quantized_matmuls"] > 0
+    assert quantization["fp32_matmuls"] >= 3  # the anchor's and object state's embeddings, decoder
     assert record["fp32_max_abs_err"] == fp32["max_abs_err"]
     random = record["parity"]["sources"]["random"]
     assert len(random["max_abs_err_by_action_dim"]) == policy.action_dim

@@ -98,13 +98,31 @@ def gemms_to_matmuls(model) -> int:
     return rewritten
 
 
+def narrow_matmuls(model, width: int) -> list[str]:
+    """Names of the ``MatMul`` nodes whose constant weight ``[K, N]`` has ``K`` or ``N`` below
+    ``width``: the input embeddings and the action decoder, tiny in time, large in error."""
+    initializers = {i.name: i for i in model.graph.initializer}
+    return [
+        node.name
+        for node in model.graph.node
+        if node.op_type == "MatMul"
+        and node.input[1] in initializers
+        and min(initializers[node.input[1]].dims) < width
+    ]
+
+
 def quantize_int8(
     source: str | os.PathLike,
     target: str | os.PathLike,
     reduce_range: bool = True,
     per_channel: bool = False,
+    fp32_below: int = 16,
 ) -> dict[str, Any]:
     """Write the int8 version of the fp32 graph ``source`` to ``target``; returns how it was made.
+
+    ``MatMul``s with a weight dimension below ``fp32_below`` stay fp32 (:func:`narrow_matmuls`):
+    on the trained state policies they carry a third of the mean int8 error for a negligible
+    share of the time. ``per_channel`` weight scales lower the error further at some cost in time.
 
     ``reduce_range`` keeps the weights to 7 bits: without it, CPUs without VNNI (AVX2, plain
     AVX-512) saturate the uint8 x int8 products in int16 (an untrained base model on an AVX2 host:
@@ -124,6 +142,7 @@ def quantize_int8(
         fold_constants(source, folded)
         model = onnx.load(str(folded))
         rewritten = gemms_to_matmuls(model)
+        kept = narrow_matmuls(model, fp32_below)
         matmuls = Path(workdir) / "matmul.onnx"
         onnx.save_model(model, str(matmuls))
         quantized = Path(workdir) / "int8.onnx"
@@ -132,6 +151,7 @@ def quantize_int8(
                 str(matmuls),
                 str(quantized),
                 op_types_to_quantize=["MatMul"],
+                nodes_to_exclude=kept,
                 per_channel=per_channel,
                 reduce_range=reduce_range,
                 weight_type=QuantType.QInt8,
@@ -159,6 +179,8 @@ def quantize_int8(
         "op_types": ["MatMul"],
         "gemms_rewritten_as_matmul": rewritten,
         "quantized_matmuls": quantized_nodes,
+        "fp32_matmuls": len(kept),
+        "fp32_below": fp32_below,
         "reduce_range": reduce_range,
         "per_channel": per_channel,
         "source_model": Path(source).name,
