@@ -9,14 +9,14 @@ from torch import nn
 from torchrl.modules import DiffusionActor
 
 from rcp_modules.baselines.act import ACTPolicy, act_preset
-from rcp_modules.deploy.act_export import export_act
+from rcp_modules.deploy.act_export import ACTChunk, export_act
 from rcp_modules.deploy.diffusion_export import (
     DenoisingChain,
     chain_inputs,
     ddim_timesteps,
     export_diffusion,
 )
-from rcp_modules.deploy.onnx_export import random_observations
+from rcp_modules.deploy.onnx_export import export_graph, random_observations
 from rcp_modules.deploy.onnx_policy import OnnxPolicy, session_options
 from rcp_modules.keys import ACTION_CHUNK, observation_key
 from rcp_modules.policy.normalize import Stats
@@ -63,6 +63,17 @@ def test_act_onnxruntime_matches_eager(tmp_path):
             np.testing.assert_allclose(got, expected[i : i + batch].numpy(), atol=TOLERANCE)
     td = TensorDict(dict(zip(policy.in_keys, inputs, strict=True)), batch_size=[16])
     torch.testing.assert_close(runtime(td)[ACTION_CHUNK], expected, atol=TOLERANCE, rtol=0)
+
+
+def test_bare_act_model_chunk_matches_eager(tmp_path):
+    """ACTChunk: a bare ACTModel's inference chunk (what benchmarks/latency.py exports)."""
+    model = tiny_act().model
+    chunk = ACTChunk(model).eval()
+    path = export_graph(chunk, [torch.randn(2, 14)], tmp_path / "chunk.onnx", ["obs"], "chunk")
+    observation = torch.randn(8, 14)
+    with torch.no_grad():
+        expected = model(observation)[0].numpy()  # [8, 8, A]
+    np.testing.assert_allclose(OnnxPolicy(path).run(observation.numpy()), expected, atol=TOLERANCE)
 
 
 def tiny_diffusion(num_steps: int) -> DiffusionActor:
