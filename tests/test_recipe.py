@@ -446,10 +446,12 @@ def test_the_camera_trunk_comes_from_the_obs_group():
 
     with initialize_config_dir(str(ROOT / "recipes" / "config"), version_base=None):
         state = compose("bc_rcp", ["++obs.trunk=conv"])
-        rgb = compose("bc_rcp", ["obs=rgb", "obs.trunk=conv"])
+        rgb = compose("bc_rcp", ["obs=rgb"])
+        paper = compose("bc_rcp", ["obs=rgb224"])
         chosen = compose("bc_rcp", ["obs=rgb", "+model.overrides.camera_trunk=resnet18"])
     assert (
         model_config(state).camera_trunk == "resnet18"
     )  # no camera: the field stays at its default
     assert model_config(rgb).camera_trunk == "conv" and model_config(rgb).image_crop == 76
+    assert model_config(paper).camera_trunk == "resnet18"  # the paper's resolution and trunk
     assert model_config(chosen).camera_trunk == "resnet18"

@@ -3,4 +3,4 @@ object_state: false   # one camera + proprioception, no object poses
 cameras: [agentview]
 image_size: 84
 crop: 76              # random 76x76 crops in training, the centre crop at evaluation (and in ONNX)
-trunk: resnet18       # camera trunk: resnet18 (the paper's) | conv (a CPU-sized CNN with GroupNorm)
+trunk: conv           # a CPU-sized CNN (GroupNorm); resnet18: the paper's trunk, ~10x the compute
