@@ -251,6 +251,7 @@ def load_cli():
     return cli
 
 
+@pytest.mark.slow  # builds the Lift env and exports the small preset (about a minute)
 def test_export_cli_with_a_horizon(tmp_path, capsys):
     """``python export/to_onnx.py --horizon 32 --verify``: the untrained small preset, 32 actions."""
     out = tmp_path / "h32.onnx"
