@@ -314,32 +314,26 @@ def paired_differences(
     return out
 
 
+GROUP_COLUMNS = ["mean success", "per training seed", "pooled", "95% Wilson CI", "mean train s"]
+
+
+def group_cells(group: dict[str, Any]) -> list[str]:
+    """A :func:`summarize` group's :data:`GROUP_COLUMNS`, formatted for a markdown table."""
+    seeds = ", ".join(map(str, group["seeds"]))
+    return [
+        f"{group['mean_success']:.0%}",
+        ", ".join(f"{v:.0%}" for v in group["per_seed"]) + f" (seeds {seeds})",
+        f"{group['successes']}/{group['episodes']}",
+        f"[{group['ci95_low']:.2f}, {group['ci95_high']:.2f}]",
+        f"{group['mean_train_wall_s']:.0f}",
+    ]
+
+
 def summary_markdown(summary: dict[str, Any]) -> str:
     """The grid as markdown: success per task and policy, paired differences, every command."""
-    rows = [
-        [
-            g["task"],
-            g["policy"],
-            f"{g['mean_success']:.0%}",
-            ", ".join(f"{v:.0%}" for v in g["per_seed"])
-            + f" (seeds {', '.join(map(str, g['seeds']))})",
-            f"{g['successes']}/{g['episodes']}",
-            f"[{g['ci95_low']:.2f}, {g['ci95_high']:.2f}]",
-            f"{g['mean_train_wall_s']:.0f}",
-        ]
-        for g in summary["groups"]
-    ]
     table = markdown_table(
-        [
-            "task",
-            "policy",
-            "mean success",
-            "per training seed",
-            "pooled",
-            "95% Wilson CI",
-            "mean train s",
-        ],
-        rows,
+        ["task", "policy", *GROUP_COLUMNS],
+        [[g["task"], g["policy"], *group_cells(g)] for g in summary["groups"]],
     )
     paired = markdown_table(
         [

@@ -17,7 +17,14 @@ from pathlib import Path
 from typing import Any
 
 from rcp_modules.benchmarking import markdown_table
-from rcp_modules.train.grid import Cell, Grid, run_subprocess, write_atomic
+from rcp_modules.train.grid import (
+    GROUP_COLUMNS,
+    Cell,
+    Grid,
+    group_cells,
+    run_subprocess,
+    write_atomic,
+)
 
 
 @dataclass(frozen=True)
@@ -132,30 +139,9 @@ class SweepRun:
 
 
 def sweep_markdown(summary: dict[str, Any]) -> str:
-    rows = [
-        [
-            r["value"],
-            r["policy"],
-            f"{r['mean_success']:.0%}",
-            ", ".join(f"{v:.0%}" for v in r["per_seed"])
-            + f" (seeds {', '.join(map(str, r['seeds']))})",
-            f"{r['successes']}/{r['episodes']}",
-            f"[{r['ci95_low']:.2f}, {r['ci95_high']:.2f}]",
-            f"{r['mean_train_wall_s']:.0f}",
-        ]
-        for r in summary["rows"]
-    ]
     table = markdown_table(
-        [
-            summary["key"],
-            "policy",
-            "mean success",
-            "per training seed",
-            "pooled",
-            "95% Wilson CI",
-            "mean train s",
-        ],
-        rows,
+        [summary["key"], "policy", *GROUP_COLUMNS],
+        [[r["value"], r["policy"], *group_cells(r)] for r in summary["rows"]],
     )
     grids = "\n".join(
         f"- `{v}`: [{Path(p).parent.name}/{Path(p).name}]({Path(p).parent.name}/{Path(p).name})"
