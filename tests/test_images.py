@@ -197,3 +197,26 @@ def test_specs_of_earlier_checkpoints_take_the_new_fields_defaults():
     )
     with pytest.raises(ValueError, match=r"RCPConfig has no fields \['future'\]"):
         PolicySpec(model={**old, "future": 1}, action_dim=ACTION_DIM)
+
+
+def convolution_macs(trunk: nn.Module, size: int) -> int:
+    """Multiply-adds of a trunk's convolutions for one ``size`` x ``size`` image."""
+    macs = []
+
+    def count(conv, _inputs, output):
+        k = conv.kernel_size[0] * conv.kernel_size[1]
+        macs.append(output.numel() * conv.in_channels // conv.groups * k)
+
+    hooks = [m.register_forward_hook(count) for m in trunk.modules() if isinstance(m, nn.Conv2d)]
+    with torch.no_grad():
+        trunk.eval()(torch.zeros(1, 3, size, size))
+    for hook in hooks:
+        hook.remove()
+    return sum(macs)
+
+
+def test_the_conv_trunk_costs_a_tenth_of_resnet18():
+    """docs/architecture.md's figure: 23 M against 247 M multiply-adds at 76x76."""
+    conv = convolution_macs(CameraTokenizer((84, 84), 32, crop=76, trunk="conv").backbone, 76)
+    resnet = convolution_macs(CameraTokenizer((84, 84), 32, crop=76).backbone, 76)
+    assert round(conv / 1e6) == 23 and round(resnet / 1e6) == 247
