@@ -11,7 +11,13 @@ from rcp_modules.data.buffer import make_replay_buffer, window_dataset
 from rcp_modules.policy.presets import preset
 from rcp_modules.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from rcp_modules.train.evaluation import EvalConfig, wilson_interval
-from rcp_modules.train.trainer import PolicySpec, TrainConfig, Trainer, fit_normalization
+from rcp_modules.train.trainer import (
+    PolicySpec,
+    TrainConfig,
+    Trainer,
+    fit_normalization,
+    load_policy,
+)
 from tests.helpers import episode
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -146,7 +152,7 @@ def test_rgb_run_saves_evaluation_videos(tmp_path):
     assert results["obs"] == "rgb" and results["episodes"]["length"] == [6, 6]
 
 
-def tiny_trainer(tmp_path, steps, name="ckpt.pt"):
+def tiny_trainer(tmp_path, steps, name="ckpt.pt", **train):
     episodes = [episode(12, image=False, seed=i) for i in range(3)]
     for ep in episodes:
         ep.obs["anchor"] = ep.actions.copy()
@@ -154,7 +160,7 @@ def tiny_trainer(tmp_path, steps, name="ckpt.pt"):
     config = preset("small", embed_dim=32, num_heads=4, num_blocks=1, encoder_layers=1)
     spec = PolicySpec.from_data(config, data, ["robot0_joint_pos", "object-state"], [])
     train_cfg = TrainConfig(
-        steps=steps, batch_size=8, warmup_steps=2, val_every=100, ckpt_every=3, log_every=1
+        steps=steps, batch_size=8, warmup_steps=2, val_every=100, ckpt_every=3, log_every=1, **train
     )
     trainer = Trainer(spec, train_cfg, make_replay_buffer(data, 8), None, tmp_path / name)
     fit_normalization(trainer.policy, data)
@@ -196,6 +202,56 @@ def test_resume_restores_model_optimizer_scheduler_and_step(tmp_path):
         straight.policy.state_dict().items(), resumed.policy.state_dict().values(), strict=True
     ):
         torch.testing.assert_close(a, b, msg=f"{name} differs after resume")
+
+
+def test_the_moving_average_follows_the_optimiser_weights_and_is_what_acts(tmp_path):
+    torch.manual_seed(0)
+    trainer = tiny_trainer(tmp_path, steps=4, name="ema.pt", ema_decay=0.9)
+    expected = None
+    for _ in range(4):
+        trainer.train_step()
+        weights = {k: v.clone() for k, v in trainer.policy.state_dict().items()}
+        expected = (
+            weights
+            if expected is None
+            else {k: 0.9 * expected[k] + 0.1 * weights[k] for k in weights}
+        )
+    acting = trainer.acting_policy.state_dict()
+    assert trainer.acting_policy is not trainer.policy
+    for name, value in expected.items():
+        torch.testing.assert_close(acting[name], value, msg=f"{name} is not the average")
+    changed = [k for k, v in weights.items() if not torch.equal(v, acting[k])]
+    assert changed, "the average equals the last weights"
+    trainer.save()
+    policy, payload = load_policy(tmp_path / "ema.pt")
+    for name, value in policy.state_dict().items():
+        torch.testing.assert_close(
+            value, acting[name], msg=f"{name}: load_policy is not the average"
+        )
+    assert payload["ema_updates"] == 4 and "train_model" in payload
+
+
+def test_resume_continues_the_moving_average(tmp_path):
+    torch.manual_seed(0)
+    straight = tiny_trainer(tmp_path, steps=10, name="straight.pt", ema_decay=0.8)
+    straight.fit(progress=False)
+    torch.manual_seed(0)
+    stopped = tiny_trainer(tmp_path, steps=10, name="stopped.pt", ema_decay=0.8)
+    stopped.config.steps = 6
+    stopped.fit(progress=False)
+    torch.manual_seed(123)
+    resumed = tiny_trainer(tmp_path, steps=10, name="stopped.pt", ema_decay=0.8)
+    resumed.restore(tmp_path / "stopped.pt")
+    resumed.fit(progress=False)
+    for which in ("policy", "acting_policy"):
+        a, b = getattr(straight, which).state_dict(), getattr(resumed, which).state_dict()
+        for name in a:
+            torch.testing.assert_close(a[name], b[name], msg=f"{which}.{name} differs")
+    without = tiny_trainer(tmp_path, steps=10, name="stopped.pt")
+    with pytest.raises(ValueError, match=r"train.ema_decay set, this run has None"):
+        without.restore(tmp_path / "stopped.pt")
+    with pytest.raises(ValueError, match=r"train.ema_decay must be in \(0, 1\)"):
+        TrainConfig(ema_decay=1.0)
 
 
 def test_truncated_foreign_and_pickled_checkpoints(tmp_path):

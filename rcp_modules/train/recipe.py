@@ -343,7 +343,7 @@ def run(
         if train_cfg.backbone_weights:
             load_backbone_weights(trainer.policy, train_cfg.backbone_weights)
     trainer.fit(progress)
-    policy = trainer.policy.cpu().eval()
+    policy = trainer.acting_policy.cpu().eval()
     if metrics:
         metrics.write()
         metrics.close()

@@ -19,6 +19,7 @@ from typing import Any
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import nn
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from torchrl.data import TensorDictReplayBuffer
 from tqdm import tqdm
 
@@ -52,6 +53,7 @@ class TrainConfig:
     open_end_prob: float = 0.1
     level_weights: list[float] | None = None
     segments_per_sample: int = 1
+    ema_decay: float | None = None  # an exponential moving average of the weights acts and is saved
     val_every: int = 500
     val_batches: int = 8
     ckpt_every: int = 500
@@ -75,6 +77,8 @@ class TrainConfig:
             raise ValueError(f"train.precision must be one of {PRECISIONS}, got {self.precision!r}")
         if self.backbone_weights is not None and not Path(self.backbone_weights).is_file():
             raise ValueError(f"train.backbone_weights={self.backbone_weights}: no such file")
+        if self.ema_decay is not None and not 0.0 < self.ema_decay < 1.0:
+            raise ValueError(f"train.ema_decay must be in (0, 1) or null, got {self.ema_decay}")
         if self.warmup_steps < 0 or self.grad_clip <= 0 or self.weight_decay < 0:
             raise ValueError(
                 "train.warmup_steps and train.weight_decay must be >= 0, train.grad_clip > 0"
@@ -281,6 +285,11 @@ class LossOutputs(nn.Module):
 class Trainer:
     """Owns the model, loss, optimiser and schedule; ``fit`` runs to ``config.steps``.
 
+    With ``config.ema_decay`` an exponential moving average of the weights (and buffers) follows
+    the optimiser's; it is what validates, what :attr:`acting_policy` returns and what the
+    checkpoint's ``"model"`` holds (``load_policy`` acts with it), while ``"train_model"`` keeps
+    the optimiser's weights for resuming.
+
     Under ``torchrun`` (``distributed.enabled``) the loss runs in ``DistributedDataParallel``:
     every rank samples its own batch of ``config.batch_size`` windows, gradients are averaged,
     so parameters stay identical across ranks; only rank 0 validates, logs and writes the
@@ -316,6 +325,13 @@ class Trainer:
             self.ddp = DistributedDataParallel(
                 LossOutputs(self.loss), device_ids=ids, find_unused_parameters=True
             )
+        self.ema: AveragedModel | None = None
+        self.validation_loss = self.loss
+        if config.ema_decay is not None:
+            self.ema = AveragedModel(
+                self.policy, multi_avg_fn=get_ema_multi_avg_fn(config.ema_decay), use_buffers=True
+            )
+            self.validation_loss = make_loss(self.ema.module, config).to(self.device)
         self.optimizer = make_optimizer(self.policy, config)
         self.scheduler = cosine_with_warmup(self.optimizer, config.warmup_steps, config.steps)
         self.train_buffer, self.valid_buffer = train_buffer, valid_buffer
@@ -326,12 +342,21 @@ class Trainer:
         self.step = 0
         self.wall_s = 0.0
 
+    @property
+    def acting_policy(self) -> RecursiveCascadePolicy | ACTPolicy:
+        """The weights that act after training: the moving average when there is one."""
+        return self.ema.module if self.ema is not None and self.step > 0 else self.policy
+
     def state(self) -> dict[str, Any]:
         """The checkpoint payload; a collective under torchrun (gathers every rank's RNG state)."""
         rng = self.distributed.all_gather(torch.get_rng_state())
+        average = {}
+        if self.ema is not None:
+            average = {"train_model": self.policy.state_dict(), "ema_updates": self.step}
         return {
             "spec": self.spec.to_dict(),
-            "model": self.policy.state_dict(),
+            "model": self.acting_policy.state_dict(),
+            **average,
             "optimizer": self.optimizer.state_dict(),
             "scheduler": self.scheduler.state_dict(),
             "step": self.step,
@@ -355,7 +380,16 @@ class Trainer:
             raise ValueError(
                 f"{path}: checkpoint was trained with {payload.get('spec')}, this run is {self.spec.to_dict()}"
             )
-        self.policy.load_state_dict(payload["model"])
+        if (self.ema is not None) != ("train_model" in payload):
+            raise ValueError(
+                f"{path}: checkpoint was trained with train.ema_decay "
+                f"{'set' if 'train_model' in payload else 'null'}, this run has "
+                f"{self.config.ema_decay}"
+            )
+        self.policy.load_state_dict(payload.get("train_model", payload["model"]))
+        if self.ema is not None:
+            self.ema.module.load_state_dict(payload["model"])
+            self.ema.n_averaged.fill_(int(payload["ema_updates"]))
         self.optimizer.load_state_dict(payload["optimizer"])
         self.scheduler.load_state_dict(payload["scheduler"])
         self.step = int(payload["step"])
@@ -375,7 +409,7 @@ class Trainer:
         totals: dict[str, float] = defaultdict(float)
         for _ in range(self.config.val_batches):
             batch = self.valid_buffer.sample().to(self.device)
-            for name, value in self.loss.validate(batch).items():
+            for name, value in self.validation_loss.validate(batch).items():
                 totals[name] += value.item() / self.config.val_batches
         self.policy.train()
         return dict(totals)
@@ -393,6 +427,8 @@ class Trainer:
         loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(self.policy.parameters(), self.config.grad_clip)
         self.optimizer.step()
+        if self.ema is not None:
+            self.ema.update_parameters(self.policy)
         self.scheduler.step()
         self.step += 1
         if not torch.isfinite(loss):

@@ -33,6 +33,7 @@ train:
   open_end_prob: 0.1
   level_weights: null # default 1/L per level
   segments_per_sample: 1
+  ema_decay: null     # e.g. 0.999: act with (and save) a moving average of the weights
   val_every: 500
   val_batches: 8
   ckpt_every: 500
