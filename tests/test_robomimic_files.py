@@ -9,6 +9,7 @@ import h5py
 import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 
 from rcp_modules.data.buffer import load_windows
 from rcp_modules.data.collect import CollectConfig, collect, make_env, record_episode
@@ -201,12 +202,22 @@ def test_two_arm_files_carry_robomimic_env_args_and_read_back(tmp_path):
         "joint_position",
     )
 
+    # data.path alone: the env and a proprio token per robot come from the file
+    cfg = configure_from_dataset(config(f"data.path={path}"), set())
+    two_arm = OmegaConf.load(ROOT / "recipes" / "config" / "env" / "TwoArmLift.yaml")
+    assert cfg.env.name == "TwoArmLift" and cfg.env.horizon == two_arm.horizon
+    assert list(cfg.env.proprio_keys) == list(two_arm.proprio_keys)
+
     with h5py.File(path, "a") as f:  # a robomimic file stores no anchor: the reader derives it
         del f["data/demo_0/obs/anchor"]
     (derived,) = read_robomimic(path, action_space_name="joint_position")
     np.testing.assert_array_equal(derived.obs["anchor"], episode.obs["anchor"])
     windows = load_windows(path, horizon=8, split=None, obs_keys=["robot1_eef_pos", "anchor"])
     assert windows["action_chunk"].shape[1:] == (8, 16)
+    with h5py.File(path, "a") as f:
+        del f["data/demo_0/obs/robot1_joint_pos"]
+    with pytest.raises(ConfigError, match=r"needs \['robot1_joint_pos'\] \(or 'anchor'\)"):
+        configure_from_dataset(config(f"data.path={path}"), set())
 
 
 def test_files_of_earlier_versions_still_read(tmp_path):

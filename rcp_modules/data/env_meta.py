@@ -10,6 +10,7 @@ collect config, the action-space name, the anchor's definition) as JSON in ``dat
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -75,6 +76,16 @@ def robot_names(env_kwargs: Mapping[str, Any]) -> list[str]:
     """The ``robots`` of ``robosuite.make``'s arguments, as a list (robosuite takes a string too)."""
     robots = env_kwargs.get("robots", ["Panda"])
     return [robots] if isinstance(robots, str) else list(robots)
+
+
+def per_robot(names: Sequence[str], robots: int) -> list[str]:
+    """Observation names for ``robots`` robots: each ``robot0_`` name once per robot, robot by
+    robot (``robot0_eef_pos, robot1_eef_pos``), other robots' names dropped, the rest kept after.
+    """
+    prefix = re.compile(r"robot\d+_")
+    own = [n.removeprefix("robot0_") for n in names if n.startswith("robot0_")]
+    shared = [n for n in names if not prefix.match(n)]
+    return [f"robot{i}_{n}" for i in range(robots) for n in own] + shared
 
 
 def env_obs_name(name: str) -> str:

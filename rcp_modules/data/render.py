@@ -40,7 +40,13 @@ from omegaconf import OmegaConf
 from tqdm import tqdm
 
 from rcp_modules.data.collect import restore_state
-from rcp_modules.data.env_meta import dataset_env, env_obs_name, file_obs_name, make_env_args
+from rcp_modules.data.env_meta import (
+    dataset_env,
+    env_obs_name,
+    file_obs_name,
+    make_env_args,
+    per_robot,
+)
 from rcp_modules.data.robomimic import (
     DatasetError,
     Episode,
@@ -180,7 +186,7 @@ def read_demo(path: str | os.PathLike, name: str) -> Episode:
 
 
 def default_check_keys(env: RobosuiteEnv, stored: Sequence[str]) -> list[str]:
-    """:data:`CHECK_KEYS` and each object's position (``cube_pos``), or ``object-state`` where
+    """:data:`CHECK_KEYS` of every robot and each object's position (``cube_pos``), or ``object-state`` where
     ``stored`` has no object position (robomimic's files).
 
     Object positions come straight from the state. ``object-state`` also holds object-to-gripper
@@ -188,7 +194,8 @@ def default_check_keys(env: RobosuiteEnv, stored: Sequence[str]) -> list[str]:
     after a reset in some tasks (PickPlaceCan), so this project's files are checked without them.
     """
     objects = [f"{o.name}_pos" for o in env.robosuite_env.model.mujoco_objects]
-    return [*CHECK_KEYS, *([k for k in objects if k in stored] or ["object-state"])]
+    robots = per_robot(CHECK_KEYS, len(env.robosuite_env.robots))
+    return [*robots, *([k for k in objects if k in stored] or ["object-state"])]
 
 
 def _checked_keys(path, demo: Episode, raw: Mapping, check_keys: Sequence[str]) -> list[str]:

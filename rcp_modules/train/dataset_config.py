@@ -2,7 +2,8 @@
 
 ``python recipes/bc_rcp.py data.path=FILE`` takes the task, robot, controller (hence the action
 space), control frequency and horizon from the file's ``env_args``. What the command line sets
-explicitly must agree with the file; defaults give way to it. Every check runs before a demo is
+explicitly must agree with the file; defaults give way to it (the proprio keys repeat per robot
+for a two-arm file). Every check runs before a demo is
 loaded or a step trained.
 """
 
@@ -13,8 +14,9 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from rcp_modules.data.env_meta import env_obs_name, file_obs_name
+from rcp_modules.data.env_meta import env_obs_name, file_obs_name, per_robot
 from rcp_modules.data.robomimic import observation_names, read_dataset_env
+from rcp_modules.envs.robosuite_env import robot_count
 from rcp_modules.keys import ANCHOR_NAME, camera_name
 
 GROUP_KEYS = {"env": "env.name", "obs": "obs.name", "model": "model.preset"}
@@ -67,6 +69,9 @@ def configure_from_dataset(cfg: DictConfig, explicit: Collection[str] = ()) -> D
                 problems.append(f"{key}={current} contradicts {source}, which has {value}")
             else:
                 _set(cfg, key, value)
+        robots = robot_count(described.task)
+        if "env.proprio_keys" not in explicit:
+            _set(cfg, "env.proprio_keys", per_robot(cfg.env.proprio_keys, robots))
         if "env.horizon" not in explicit:
             _set(cfg, "env.horizon", described.env_kwargs()["horizon"])
         _set(cfg, "env.control_freq", described.control_freq)
@@ -88,13 +93,11 @@ def configure_from_dataset(cfg: DictConfig, explicit: Collection[str] = ()) -> D
                 f"{key} asks for {name!r}{alias}, but the demos of {path} have "
                 f"{[file_obs_name(n) for n in stored]}{hint}"
             )
-    if (
-        cfg.env.action_space == "joint_position"
-        and ANCHOR_NAME not in stored
-        and "robot0_joint_pos" not in stored
-    ):
+    joints = per_robot(["robot0_joint_pos"], robot_count(cfg.env.name))
+    missing = [name for name in joints if name not in stored]
+    if cfg.env.action_space == "joint_position" and ANCHOR_NAME not in stored and missing:
         problems.append(
-            f"env.action_space=joint_position needs 'robot0_joint_pos' (or 'anchor') in {path} "
+            f"env.action_space=joint_position needs {missing} (or 'anchor') in {path} "
             "to form the anchor"
         )
     if problems:
