@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from omegaconf import OmegaConf
 
 from rcp_modules.data.buffer import make_replay_buffer, window_dataset
 from rcp_modules.policy.presets import preset
@@ -463,6 +464,22 @@ def test_camera_runs_collect_and_evaluate_with_workers_by_default():
     assert workers(state, state.data.workers) == 1
     assert workers(rgb, rgb.data.workers) == 2 and workers(rgb, None, at_most=1) == 1
     assert workers(rgb, 3) == 3  # what the user sets wins
+
+
+def test_an_observation_set_brings_its_schedule_and_the_command_line_wins():
+    from hydra import compose, initialize_config_dir
+
+    rgb_schedule = OmegaConf.load(ROOT / "recipes" / "config" / "train" / "rgb.yaml")
+    with initialize_config_dir(str(ROOT / "recipes" / "config"), version_base=None):
+        state, act = compose("bc_rcp"), compose("bc_act")
+        rgb, one_camera = compose("bc_rcp", ["obs=rgb"]), compose("bc_rcp", ["obs=rgb_agentview"])
+        chosen = compose("bc_rcp", ["obs=rgb", "train.steps=7"])
+        paper = compose("bc_rcp", ["obs=rgb224"])  # no train/rgb224.yaml: state's schedule
+    assert state.train.steps == act.train.steps == paper.train.steps != rgb_schedule.steps
+    assert rgb.train.steps == one_camera.train.steps == rgb_schedule.steps
+    assert rgb.train.warmup_steps == rgb_schedule.warmup_steps
+    assert rgb.train.lr == state.train.lr  # the rest of train.* is bc_rcp.yaml's
+    assert chosen.train.steps == 7
 
 
 def test_runs_that_need_the_same_demos_collect_them_once(tmp_path, monkeypatch):

@@ -1,11 +1,13 @@
 # python recipes/bc_rcp.py env=Lift  (groups: env=Lift|Stack|PickPlaceCan|Square|TwoArmLift, model=small|base|large,
-#                                     obs=state|rgb|rgb_agentview|rgb224, logger=csv|wandb)
+#                                     obs=state|rgb|rgb_agentview|rgb224, logger=csv|wandb,
+#                                     train=rgb|rgb_agentview: picked by obs unless given)
 defaults:
   - env: Lift
   - model: small
   - obs: state
   - logger: csv
   - _self_
+  - optional train: ${obs}  # train/<obs>.yaml: an observation set's own schedule, if it has one
 
 seed: 42  # paper A.1
 resume: null  # a checkpoint.pt of a stopped run: continue it to the same final step
@@ -18,7 +20,7 @@ data:
   workers: null       # processes for demo collection; null: 2 with cameras, 1 without
   seed: 0             # demo seeds start here; evaluation seeds never reach them
 
-train:
+train:               # state's schedule; train/<obs>.yaml changes it for obs=<obs>
   steps: 3000         # paper: 20,000 epochs on a GPU; this default fits the 20-minute CPU budget
   batch_size: 64      # paper: 64
   lr: 3.0e-4          # paper: 1e-4 (for 20,000 epochs); the short CPU schedule needs a larger step

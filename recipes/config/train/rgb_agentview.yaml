@@ -1,0 +1,3 @@
+# obs=rgb_agentview: one camera, obs=rgb's schedule
+defaults:
+  - rgb
