@@ -17,9 +17,10 @@ proprioception) and ``rgb224`` (agentview at 224x224, centre crop 200, plus prop
 - TorchRL ``ACTModel`` at the paper's ACT size (hidden 512, 8 heads, 4 encoder / 7 decoder
   layers, FFN 3200), chunk H, at inference (latent at the prior mean, no CVAE encoder): eager
   and onnxruntime (``rcp_modules.deploy.act_export``). It takes one flat vector: with cameras,
-  a ResNet-18 trunk per camera (same centre crop) with global average pooling, timed with it.
+  the obs group's trunk per camera (``obs.trunk``: the conv trunk for ``rgb``, ResNet-18 for
+  ``rgb224``, as RCP uses it; same centre crop) with global average pooling, timed with it.
 - TorchRL ``DiffusionActor``, 100 DDPM steps, denoising the flattened chunk with an MLP (3
-  hidden layers of 2048, about RCP base's size without the ResNet); same camera features. Eager:
+  hidden layers of 2048, about RCP base's size without the camera trunk); same camera features. Eager:
   the actor itself; onnxruntime: its chain unrolled (``rcp_modules.deploy.diffusion_export``).
   ``Diffusion (10 DDIM steps)``: a deterministic DDIM chain over 10 of the same 100 timesteps
   with the same network (TorchRL's actor has no such sampler; eager is the same chain module).
@@ -58,7 +59,7 @@ from rcp_modules.deploy.profiling import onnx_op_profile
 from rcp_modules.deploy.quantize import quantize_int8
 from rcp_modules.keys import camera_key, observation_key
 from rcp_modules.policy.cascade import RecursiveCascadePolicy
-from rcp_modules.policy.encoders import centre_crop, resnet18_trunk
+from rcp_modules.policy.encoders import camera_trunk, centre_crop
 from rcp_modules.policy.presets import preset
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -96,29 +97,34 @@ def describe(name: str) -> str:
     return f"{name}: {cams} at {size}x{size} (centre crop {cfg.crop}) + proprioception + anchor"
 
 
-class ImageFeatures(nn.Module):
-    """uint8 ``[B, 3, H, W]`` to ResNet-18 features ``[B, 512]`` (centre crop, trunk, average pool)."""
+def trunk_name(obs: str) -> str:
+    """The camera trunk of the recipe's ``obs=<name>`` group (``obs.trunk``)."""
+    return obs_config(obs).get("trunk", "resnet18")
 
-    def __init__(self, crop: int | None) -> None:
+
+class ImageFeatures(nn.Module):
+    """uint8 ``[B, 3, H, W]`` to trunk features ``[B, C]`` (centre crop, trunk, average pool)."""
+
+    def __init__(self, crop: int | None, trunk: str = "resnet18") -> None:
         super().__init__()
         self.crop = crop
-        self.trunk = resnet18_trunk()
+        self.trunk, self.channels = camera_trunk(trunk)
 
     def forward(self, image: Tensor) -> Tensor:
         x = centre_crop(image, self.crop) if self.crop else image  # [B, 3, h, w]
-        return self.trunk(x.float() / 255.0).mean(dim=(-2, -1))  # [B, 512]
+        return self.trunk(x.float() / 255.0).mean(dim=(-2, -1))  # [B, C]
 
 
 class FlatObservation(nn.Module):
     """ACT's and Diffusion's input: proprioception ``[B, P]`` and each camera's features, concatenated."""
 
-    def __init__(self, cameras: int, crop: int | None) -> None:
+    def __init__(self, cameras: int, crop: int | None, trunk: str = "resnet18") -> None:
         super().__init__()
-        self.features = nn.ModuleList(ImageFeatures(crop) for _ in range(cameras))
+        self.features = nn.ModuleList(ImageFeatures(crop, trunk) for _ in range(cameras))
 
     def forward(self, proprio: Tensor, *images: Tensor) -> Tensor:
         parts = [f(image) for f, image in zip(self.features, images, strict=True)]
-        return torch.cat([proprio, *parts], dim=-1)  # [B, P + 512 * cameras]
+        return torch.cat([proprio, *parts], dim=-1)  # [B, P + C * cameras]
 
 
 class FromObservation(nn.Module):
@@ -141,7 +147,8 @@ def flat_inputs(obs: str, batch: int = 1) -> tuple[list[Tensor], list[str], int]
     size = (cfg.image_size, cfg.image_size)
     images = [torch.randint(0, 256, (batch, 3, *size), dtype=torch.uint8) for _ in cfg.cameras]
     input_names = ["proprio", *(f"{c}_image" for c in cfg.cameras)]
-    return [proprio, *images], input_names, proprio.shape[-1] + 512 * len(cfg.cameras)
+    channels = camera_trunk(trunk_name(obs))[1] if cfg.cameras else 0
+    return [proprio, *images], input_names, proprio.shape[-1] + channels * len(cfg.cameras)
 
 
 def rcp_policy(depth: int, obs: str) -> RecursiveCascadePolicy:
@@ -149,7 +156,8 @@ def rcp_policy(depth: int, obs: str) -> RecursiveCascadePolicy:
     names = LIFT_PROPRIO if cfg.cameras else tuple(LIFT_STATE)
     state = {observation_key(n): LIFT_STATE[n] for n in names}
     cameras = {camera_key(c): (cfg.image_size, cfg.image_size) for c in cfg.cameras}
-    config = preset("base", depth=depth, image_crop=cfg.crop if cfg.cameras else None)
+    crop = {"image_crop": cfg.crop, "camera_trunk": trunk_name(obs)} if cfg.cameras else {}
+    config = preset("base", depth=depth, **crop)
     return RecursiveCascadePolicy(config, ACTION_DIM, state, cameras).eval()
 
 
@@ -216,7 +224,9 @@ def build(horizon: int, obs: str, out_dir: Path) -> tuple[dict[str, Runner], dic
     raw, names, obs_dim = flat_inputs(obs)
     raw_arrays = [x.numpy() for x in raw]
     cfg = obs_config(obs)
-    flat = FlatObservation(len(cfg.cameras), cfg.crop if cfg.cameras else None).eval()
+    flat = FlatObservation(
+        len(cfg.cameras), cfg.crop if cfg.cameras else None, trunk_name(obs)
+    ).eval()
     act = FromObservation(flat, ACTChunk(paper_act(obs_dim, horizon))).eval()
     path = export_graph(act, flat_inputs(obs, 2)[0], f"{stem}_act.onnx", names, "action_chunk")
     fact = {"params": params(act)}
