@@ -163,6 +163,27 @@ def test_images_are_upright():
     env.close()
 
 
+def test_fast_rendering_drops_reflections_for_every_reset():
+    import mujoco
+
+    images = {}
+    for fast in (False, True):
+        env = RobosuiteEnv("Lift", cameras=["agentview"], image_size=64, seed=0, fast_render=fast)
+        context = env.robosuite_env.sim._render_context_offscreen
+        assert context.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] == (0 if fast else 1)
+        env.set_seed(0)
+        first = env.reset()[OBSERVATION, "agentview_image"]
+        env.set_seed(0)
+        images[fast] = env.reset()[OBSERVATION, "agentview_image"]
+        # the same scene renders the same, but for the border row, which llvmpipe leaves
+        # varying between renders without the table's reflection (a crop drops it)
+        torch.testing.assert_close(images[fast][:, 1:-1, 1:-1], first[:, 1:-1, 1:-1])
+        env.close()
+    difference = (images[True].float() - images[False].float()).abs()
+    assert difference.max() > 0, "fast rendering gave robosuite's images"
+    assert difference.mean() < 10, "fast rendering shows another scene"
+
+
 @pytest.fixture(scope="module")
 def two_arm_lift():
     env = RobosuiteEnv("TwoArmLift", seed=0)

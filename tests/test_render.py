@@ -205,3 +205,27 @@ def test_env_args_of_a_format_1_file_become_robosuite_arguments():
     assert kwargs["camera_names"] == ["agentview"] and kwargs["camera_heights"] == 64
     env = dataset_env(rendered)
     assert (env.action_space, env.cameras, env.image_size) == ("osc_delta", ["agentview"], 64)
+
+
+def test_fast_rendering_is_kept_across_demos_recorded_and_followed_by_a_run(demos, rendered):
+    from rcp_modules.train.dataset_config import ConfigError, configure_from_dataset
+    from tests.test_robomimic_files import config
+
+    path, _ = demos
+    out = path.with_name("fast.hdf5")
+    render(RenderConfig(str(path), str(out), CAMERAS, SIZE, progress=False, fast_render=True))
+    assert read_meta(out)["fast_render"] is True and read_meta(rendered)["fast_render"] is False
+    fast_demos = read_robomimic(out, obs_keys=["agentview_image"])
+    full_demos = read_robomimic(rendered, obs_keys=["agentview_image"])
+    assert len(fast_demos) == len(NAMES)
+    for fast, full in zip(fast_demos, full_demos, strict=True):  # each demo rebuilds its scene
+        difference = np.abs(fast.obs["agentview_image"].astype(int) - full.obs["agentview_image"])
+        assert difference.max() > 0 and difference.mean() < 10, fast.name
+    # a run on a file takes its rendering; obs=rgb's own default gives way to it
+    run = configure_from_dataset(config(f"data.path={rendered}", "obs=rgb"), {"obs.name"})
+    assert run.obs.fast_render is False
+    run = configure_from_dataset(config(f"data.path={out}", "obs=rgb_agentview"), {"obs.name"})
+    assert run.obs.fast_render is True
+    explicit = config(f"data.path={rendered}", "obs=rgb", "obs.fast_render=true")
+    with pytest.raises(ConfigError, match=r"obs.fast_render=True contradicts"):
+        configure_from_dataset(explicit, {"obs.name", "obs.fast_render"})

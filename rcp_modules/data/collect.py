@@ -45,6 +45,7 @@ class CollectConfig:
     action_space: str = "joint_position"
     cameras: list[str] = field(default_factory=list)
     image_size: int = 84
+    fast_render: bool = False  # cameras without reflections (simplify_rendering)
     seed: int = 0
     workers: int = 1
     horizon: int | None = None
@@ -79,6 +80,7 @@ def make_env(config: CollectConfig) -> RobosuiteEnv:
         cameras=config.cameras,
         image_size=config.image_size,
         horizon=config.horizon or default_horizon(config.env),
+        fast_render=config.fast_render,
     )
 
 
@@ -187,6 +189,7 @@ def file_meta(config: CollectConfig) -> dict:
         "collect": asdict(config),
         "action_space": config.action_space,
         "anchor": anchor_definition(config.action_space, robot_count(config.env)),
+        "fast_render": config.fast_render,
     }
 
 

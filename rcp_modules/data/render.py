@@ -1,7 +1,7 @@
 """Render camera observations into a robomimic HDF5 file from each demo's MuJoCo states.
 
     python -m rcp_modules.data.render IN.hdf5 OUT.hdf5 [cameras=[agentview,robot0_eye_in_hand]]
-        [size=84] [workers=1] [progress=true] [atol=0.005] [check_keys=null]
+        [size=84] [workers=1] [progress=true] [atol=0.005] [check_keys=null] [fast_render=false]
 
 robomimic's v1.5 datasets ship low-dim observations only; as its
 ``scripts/dataset_states_to_obs.py`` does, this rebuilds the env from IN's ``env_args``, resets it
@@ -13,7 +13,9 @@ has IN's plus ``next_obs/<camera>_image``: the images of step ``t + 1``, the las
 after executing the last action from the last state, as robomimic does (an approximation where
 the robot touches something: MuJoCo's solver warm start is not part of a state). Actions,
 rewards, dones, states, model files, demo attributes and masks are copied as they are;
-``env_args`` are IN's with the cameras turned on; the project's metadata gets a ``render`` entry.
+``env_args`` are IN's with the cameras turned on; the project's metadata gets a ``render`` entry
+and ``fast_render`` (``fast_render=true`` renders without reflections, as
+``obs=rgb``'s own demos are: a run on OUT then evaluates with the same rendering).
 
 Every state is checked against the stored observations named by ``check_keys`` before its images
 are kept: a ``model_file`` or ``states`` that does not reproduce the recorded scene is an error
@@ -60,7 +62,7 @@ from rcp_modules.data.robomimic import (
     read_meta,
 )
 from rcp_modules.envs import RobosuiteEnv
-from rcp_modules.envs.robosuite_env import upright
+from rcp_modules.envs.robosuite_env import simplify_rendering, upright
 from rcp_modules.keys import camera_name
 
 CAMERAS = ("agentview", "robot0_eye_in_hand")
@@ -78,7 +80,8 @@ centimetres.
 """
 USAGE = (
     "usage: python -m rcp_modules.data.render IN.hdf5 OUT.hdf5 "
-    "[cameras=[agentview,robot0_eye_in_hand]] [size=84] [workers=1] [progress=true]"
+    "[cameras=[agentview,robot0_eye_in_hand]] [size=84] [workers=1] [progress=true] "
+    "[fast_render=false]"
 )
 
 
@@ -92,6 +95,7 @@ class RenderConfig:
     progress: bool = True
     check_keys: list[str] | None = None  # None: default_check_keys; []: no check
     atol: float = ATOL
+    fast_render: bool = False  # no reflections (simplify_rendering): 2-3x cheaper images
 
     def __post_init__(self) -> None:
         source, out = Path(self.source), Path(self.out)
@@ -123,6 +127,8 @@ def reset_to_model(env: RobosuiteEnv, model_file: str) -> None:
     raw = env.robosuite_env
     raw.reset_from_xml_string(raw.edit_model_xml(model_file))
     raw.sim.reset()
+    if env.fast_render:  # the new sim has a new render context
+        simplify_rendering(raw)
 
 
 def rendered_env_args(env_args: Mapping[str, Any], cameras: Sequence[str], size: int) -> dict:
@@ -338,13 +344,19 @@ def render(config: RenderConfig) -> Path:
     unknown = [c for c in config.cameras if c not in known]
     if unknown:
         raise ValueError(f"unknown camera {unknown}; the model of {source} has cameras {known}")
-    env_kwargs = {**env.env_kwargs(), "cameras": list(config.cameras), "image_size": config.size}
+    env_kwargs = {
+        **env.env_kwargs(),
+        "cameras": list(config.cameras),
+        "image_size": config.size,
+        "fast_render": config.fast_render,
+    }
     meta = {k: v for k, v in read_meta(source).items() if k != "format_version"}
     meta["render"] = {
         "cameras": list(config.cameras),
         "size": config.size,
         "source": str(source.resolve()),
     }
+    meta["fast_render"] = config.fast_render
     env_args = rendered_env_args(read_env_args(source), config.cameras, config.size)
     bar = tqdm(
         total=len(names), desc=f"render {source.name}", unit="demo", disable=not config.progress

@@ -125,6 +125,21 @@ def make_robosuite(task: str, seed: int | None = None, **kwargs):
     return robosuite.make(task, seed=seed, **robosuite_kwargs(robots=robot_count(task), **kwargs))
 
 
+def simplify_rendering(env) -> None:
+    """Cheaper offscreen images for a raw robosuite env: the scene without reflections.
+
+    On a CPU (Mesa's llvmpipe) an 84x84 image of Lift costs a fixed 65-85 ms, more than half of
+    it for the table's mirror image of the robot; without reflections it is 2-3x cheaper. The
+    images differ (a table without the reflection), so demos and evaluation must render alike:
+    :class:`RobosuiteEnv` ``fast_render`` and the files' metadata carry it. Without the
+    reflection a few pixels of the image's border row can differ between two renders of the
+    same scene here (seen in llvmpipe; the policy's crop drops the border).
+    """
+    context = env.sim._render_context_offscreen
+    if context is not None:
+        context.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+
+
 def upright(image: np.ndarray) -> np.ndarray:
     """robosuite renders ``[H, W, 3]`` upside down: flip it and move channels first, ``[3, H, W]``."""
     return np.ascontiguousarray(image[::-1].transpose(2, 0, 1))
@@ -144,6 +159,8 @@ class RobosuiteEnv(EnvBase):
         horizon: steps before truncation (default: :data:`TASK_HORIZONS`, else 500).
         seed: seed of the first reset; :meth:`set_seed` reseeds the next reset.
         terminate_on_success: end the episode (``terminated``) at the first success.
+        fast_render: render the cameras without reflections (:func:`simplify_rendering`,
+            2-3x cheaper on a CPU; slightly other images).
         **kwargs: passed to ``robosuite.make`` (e.g. ``reward_shaping=True``, or a dataset's
             ``controller_configs``, which then give ``action_space``'s actions their meaning).
     """
@@ -159,6 +176,7 @@ class RobosuiteEnv(EnvBase):
         control_freq: int = 20,
         seed: int | None = None,
         terminate_on_success: bool = True,
+        fast_render: bool = False,
         device: str | torch.device = "cpu",
         **kwargs,
     ) -> None:
@@ -181,6 +199,9 @@ class RobosuiteEnv(EnvBase):
             control_freq=control_freq,
             **kwargs,
         )
+        self.fast_render = fast_render
+        if fast_render:
+            simplify_rendering(self._env)
         sample = self._env.reset()
         self._grippers = gripper_indices(self._env)
         self._gripper_commands = [GRIPPER_OPEN] * len(self._grippers)

@@ -15,7 +15,7 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from rcp_modules.data.env_meta import env_obs_name, file_obs_name, per_robot
-from rcp_modules.data.robomimic import observation_names, read_dataset_env
+from rcp_modules.data.robomimic import observation_names, read_dataset_env, read_meta
 from rcp_modules.envs.robosuite_env import robot_count
 from rcp_modules.keys import ANCHOR_NAME, camera_name
 
@@ -77,6 +77,16 @@ def configure_from_dataset(cfg: DictConfig, explicit: Collection[str] = ()) -> D
         _set(cfg, "env.control_freq", described.control_freq)
         _set(cfg, "env.controller_configs", described.controller_configs)
         _set(cfg, "env.robosuite_kwargs", described.robosuite_kwargs)
+
+    rendered_fast = bool(read_meta(path).get("fast_render", False))  # robomimic's files: False
+    if cfg.obs.cameras and bool(cfg.obs.get("fast_render", False)) != rendered_fast:
+        if "obs.fast_render" in explicit:
+            problems.append(
+                f"obs.fast_render={cfg.obs.fast_render} contradicts {path}, whose images were "
+                f"rendered with fast_render={rendered_fast}"
+            )
+        else:
+            _set(cfg, "obs.fast_render", rendered_fast)
 
     stored = observation_names(path)
     wanted = [("env.proprio_keys", name) for name in cfg.env.proprio_keys]

@@ -99,6 +99,7 @@ def demo_file(cfg: DictConfig) -> Path:
         return Path(cfg.data.path)
     cams = "-".join(cfg.obs.cameras) or "state"
     size = f"_{cfg.obs.image_size}px" if cfg.obs.cameras else ""
+    size += "_fast" if cfg.obs.cameras and fast_render(cfg) else ""
     space = "" if cfg.env.action_space == "joint_position" else f"_{cfg.env.action_space}"
     name = f"{cfg.env.name}_{cfg.env.robot}{space}_{cfg.data.n_demos}_{cams}{size}_h{cfg.env.horizon}_valid{cfg.data.valid_fraction}_seed{cfg.data.seed}"
     return Path(cfg.data.cache_dir) / f"{name}.hdf5"
@@ -128,6 +129,7 @@ def ensure_demos(cfg: DictConfig, progress: bool) -> Path:
                     action_space=cfg.env.action_space,
                     cameras=list(cfg.obs.cameras),
                     image_size=cfg.obs.image_size,
+                    fast_render=fast_render(cfg),
                     seed=cfg.data.seed,
                     workers=workers(cfg, cfg.data.workers),
                     horizon=cfg.env.horizon,
@@ -136,6 +138,11 @@ def ensure_demos(cfg: DictConfig, progress: bool) -> Path:
                 )
             )
     return path
+
+
+def fast_render(cfg: DictConfig) -> bool:
+    """Whether the run's cameras render without reflections (``obs.fast_render``)."""
+    return bool(cfg.obs.get("fast_render", False))
 
 
 CAMERA_WORKERS = 2
@@ -188,6 +195,7 @@ def env_kwargs(cfg: DictConfig, evaluation: bool = False) -> dict[str, Any]:
         "cameras": list(cfg.obs.cameras),
         "image_size": cfg.obs.image_size,
         "horizon": horizon,
+        "fast_render": fast_render(cfg),
     }
     if cfg.env.get("control_freq") is not None:
         kwargs["control_freq"] = int(cfg.env.control_freq)
