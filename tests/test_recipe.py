@@ -528,3 +528,18 @@ def test_the_camera_trunk_comes_from_the_obs_group():
     assert model_config(rgb).camera_trunk == "conv" and model_config(rgb).image_crop == 76
     assert model_config(paper).camera_trunk == "resnet18"  # the paper's resolution and trunk
     assert model_config(chosen).camera_trunk == "resnet18"
+
+
+@pytest.mark.parametrize("recipe", ["bc_rcp", "bc_act"])
+def test_two_arm_lift_trains_and_evaluates_with_both_recipes(tmp_path, recipe):
+    run_dir = tmp_path / "run"
+    command = recipe_command(
+        tmp_path, run_dir, *SHORT_RUN, "eval.episodes=1", "eval.horizon=5", recipe=recipe
+    )
+    command[command.index("env=Lift")] = "env=TwoArmLift"
+    done = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    results = json.loads((run_dir / "results.json").read_text())
+    assert results["env"] == "TwoArmLift" and results["episodes"]["length"] == [5]
+    spec = load_checkpoint(run_dir / "checkpoint.pt")["spec"]
+    assert spec["action_dim"] == 16 and "robot1_eef_pos" in spec["state"]

@@ -28,7 +28,7 @@ from rcp_modules.data.collect import EVAL_SEED_OFFSET
 from rcp_modules.train.evaluation import wilson_interval
 from rcp_modules.train.trainer import POLICIES
 
-TASKS = ("Lift", "Stack", "PickPlaceCan", "Square")
+TASKS = ("Lift", "Stack", "PickPlaceCan", "Square", "TwoArmLift")
 SEEDS = (0, 1, 2)
 RECORD_KEYS = (
     "success_rate",
