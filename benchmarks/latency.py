@@ -59,7 +59,7 @@ from rcp_modules.deploy.profiling import onnx_op_profile
 from rcp_modules.deploy.quantize import quantize_int8
 from rcp_modules.keys import camera_key, observation_key
 from rcp_modules.policy.cascade import RecursiveCascadePolicy
-from rcp_modules.policy.encoders import camera_trunk, centre_crop
+from rcp_modules.policy.encoders import camera_trunk, centre_crop, trunk_channels
 from rcp_modules.policy.presets import preset
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -147,7 +147,7 @@ def flat_inputs(obs: str, batch: int = 1) -> tuple[list[Tensor], list[str], int]
     size = (cfg.image_size, cfg.image_size)
     images = [torch.randint(0, 256, (batch, 3, *size), dtype=torch.uint8) for _ in cfg.cameras]
     input_names = ["proprio", *(f"{c}_image" for c in cfg.cameras)]
-    channels = camera_trunk(trunk_name(obs))[1] if cfg.cameras else 0
+    channels = trunk_channels(trunk_name(obs)) if cfg.cameras else 0
     return [proprio, *images], input_names, proprio.shape[-1] + channels * len(cfg.cameras)
 
 

@@ -95,7 +95,7 @@ class RenderConfig:
     progress: bool = True
     check_keys: list[str] | None = None  # None: default_check_keys; []: no check
     atol: float = ATOL
-    fast_render: bool = False  # no reflections (simplify_rendering): 2-3x cheaper images
+    fast_render: bool = False  # no reflections (simplify_rendering): about 2x cheaper env steps
 
     def __post_init__(self) -> None:
         source, out = Path(self.source), Path(self.out)

@@ -128,8 +128,9 @@ def make_robosuite(task: str, seed: int | None = None, **kwargs):
 def simplify_rendering(env) -> None:
     """Cheaper offscreen images for a raw robosuite env: the scene without reflections.
 
-    On a CPU (Mesa's llvmpipe) an 84x84 image of Lift costs a fixed 65-85 ms, more than half of
-    it for the table's mirror image of the robot; without reflections it is 2-3x cheaper. The
+    On a CPU (Mesa's llvmpipe) the table's mirror image of the robot is more than half of an
+    image's cost: without it an env step with two 84x84 cameras is about 2x cheaper
+    (``benchmarks/render_cost.py``). The
     images differ (a table without the reflection), so demos and evaluation must render alike:
     :class:`RobosuiteEnv` ``fast_render`` and the files' metadata carry it. Without the
     reflection a few pixels of the image's border row can differ between two renders of the
@@ -160,7 +161,7 @@ class RobosuiteEnv(EnvBase):
         seed: seed of the first reset; :meth:`set_seed` reseeds the next reset.
         terminate_on_success: end the episode (``terminated``) at the first success.
         fast_render: render the cameras without reflections (:func:`simplify_rendering`,
-            2-3x cheaper on a CPU; slightly other images).
+            about 2x cheaper on a CPU; slightly other images).
         **kwargs: passed to ``robosuite.make`` (e.g. ``reward_shaping=True``, or a dataset's
             ``controller_configs``, which then give ``action_space``'s actions their meaning).
     """

@@ -68,7 +68,11 @@ def resnet18_trunk(frozen_batchnorm: bool = False, group_norm: bool = False) -> 
     return nn.Sequential(*list(resnet.children())[:-2])
 
 
-def conv_trunk(widths: tuple[int, ...] = (32, 64, 128, 256)) -> nn.Sequential:
+CONV_WIDTHS = (32, 64, 128, 256)
+"""The conv trunk's channels, layer by layer."""
+
+
+def conv_trunk(widths: tuple[int, ...] = CONV_WIDTHS) -> nn.Sequential:
     """A CPU-sized trunk: stride-2 3x3 convolutions, each with GroupNorm (8 groups) and ReLU.
 
     At 76x76 it maps to a 5x5 map of 256 channels with 0.4 M parameters and about a tenth of
@@ -90,17 +94,23 @@ def camera_trunk(
     name: str, frozen_batchnorm: bool = False, group_norm: bool = False
 ) -> tuple[nn.Sequential, int]:
     """The trunk called ``name`` (one of :data:`CAMERA_TRUNKS`) and its output channels."""
+    channels = trunk_channels(name)
     if name == "resnet18":
-        return resnet18_trunk(frozen_batchnorm, group_norm), 512
-    if name == "conv":
-        if frozen_batchnorm or group_norm:
-            raise ValueError(
-                "frozen_batchnorm and group_norm are ResNet-18 options; the conv trunk always "
-                "uses GroupNorm"
-            )
-        trunk = conv_trunk()
-        return trunk, trunk[-3].out_channels
-    raise ValueError(f"camera_trunk must be one of {list(CAMERA_TRUNKS)}, got {name!r}")
+        return resnet18_trunk(frozen_batchnorm, group_norm), channels
+    if frozen_batchnorm or group_norm:
+        raise ValueError(
+            "frozen_batchnorm and group_norm are ResNet-18 options; the conv trunk always "
+            "uses GroupNorm"
+        )
+    return conv_trunk(), channels
+
+
+def trunk_channels(name: str) -> int:
+    """The channels of the feature map of the trunk called ``name``, without building it."""
+    channels = {"resnet18": 512, "conv": CONV_WIDTHS[-1]}
+    if name not in channels:
+        raise ValueError(f"camera_trunk must be one of {list(CAMERA_TRUNKS)}, got {name!r}")
+    return channels[name]
 
 
 def random_crop(images: Tensor, size: int) -> Tensor:

@@ -98,10 +98,10 @@ def demo_file(cfg: DictConfig) -> Path:
     if cfg.data.path:
         return Path(cfg.data.path)
     cams = "-".join(cfg.obs.cameras) or "state"
-    size = f"_{cfg.obs.image_size}px" if cfg.obs.cameras else ""
-    size += "_fast" if cfg.obs.cameras and fast_render(cfg) else ""
+    images = f"_{cfg.obs.image_size}px" + ("_fast" if fast_render(cfg) else "")
+    images = images if cfg.obs.cameras else ""
     space = "" if cfg.env.action_space == "joint_position" else f"_{cfg.env.action_space}"
-    name = f"{cfg.env.name}_{cfg.env.robot}{space}_{cfg.data.n_demos}_{cams}{size}_h{cfg.env.horizon}_valid{cfg.data.valid_fraction}_seed{cfg.data.seed}"
+    name = f"{cfg.env.name}_{cfg.env.robot}{space}_{cfg.data.n_demos}_{cams}{images}_h{cfg.env.horizon}_valid{cfg.data.valid_fraction}_seed{cfg.data.seed}"
     return Path(cfg.data.cache_dir) / f"{name}.hdf5"
 
 

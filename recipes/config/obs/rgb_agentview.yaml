@@ -4,4 +4,4 @@ cameras: [agentview]
 image_size: 84
 crop: 76              # random 76x76 crops in training, the centre crop at evaluation (and in ONNX)
 trunk: conv           # a CPU-sized CNN (GroupNorm); resnet18: the paper's trunk, ~10x the compute
-fast_render: true     # no reflections: 2-3x cheaper images on a CPU; demos and evaluation alike
+fast_render: true     # no reflections: about 2x cheaper env steps on a CPU (benchmarks/render_cost.py); demos and evaluation alike
