@@ -5,6 +5,8 @@ Run from the repository root (hours on the 2-core machine; it resumes where it s
     nohup python benchmarks/success.py > outputs/success.log 2>&1 &
     python benchmarks/success.py --tasks Lift --seeds 0 --dry-run     # the commands only
     python benchmarks/success.py --eval-seeds tuning --name tuning_lr1e-4 train.lr=1e-4
+    python benchmarks/success.py --eval-seeds tuning --name tuning_receding \
+        --checkpoints-from tuning eval.execution=receding     # the same weights, evaluated again
 
 Writes docs/results/<name>.{json,md,png} after every cell and keeps each cell's run directory
 and log under outputs/<name>/. ``--eval-seeds report`` (default) evaluates on the seeds from
@@ -41,8 +43,14 @@ def main() -> None:
     parser.add_argument(
         "--threads", type=int, default=None, help="torch threads per cell (OMP_NUM_THREADS)"
     )
+    parser.add_argument(
+        "--checkpoints-from",
+        metavar="NAME",
+        default=None,
+        help="evaluate the trained cells of grid NAME (OUT/NAME/<cell>) instead of training",
+    )
     parser.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
-    args = parser.parse_args()
+    args = parser.parse_intermixed_args()  # overrides may come before or after the options
     name = args.name or ("success" if args.eval_seeds == "report" else "tuning")
     grid = Grid(
         ROOT,
@@ -53,6 +61,7 @@ def main() -> None:
         overrides=args.overrides,
         title=f"RCP vs ACT ({name})",
         threads=args.threads,
+        checkpoints_from=args.out / args.checkpoints_from if args.checkpoints_from else None,
     )
     todo = cells(args.tasks, args.policies, args.seeds)
     if args.dry_run:

@@ -78,6 +78,24 @@ def test_seeded_resets_are_reproducible(lift):
     assert not torch.allclose(a["cube_pos"], c["cube_pos"])
 
 
+def test_a_seed_gives_the_same_episode_start_in_every_env(lift):
+    """The scene (Lift's cube size is drawn when it is built) is the same in every env and
+    process, so an evaluation seed starts the same episode whichever worker runs it."""
+    other = RobosuiteEnv("Lift")
+    try:
+        np.testing.assert_array_equal(other.robosuite_env.cube.size, lift.robosuite_env.cube.size)
+        for env in (lift, other):
+            env.set_seed(3)
+            env.reset()
+        lift.set_seed(7)
+        other.set_seed(7)
+        first, second = lift.reset()[OBSERVATION], other.reset()[OBSERVATION]
+        for key in ("cube_pos", "robot0_joint_pos", "object-state"):
+            torch.testing.assert_close(first[key], second[key], rtol=0, atol=0)
+    finally:
+        other.close()
+
+
 def test_success_and_truncation_flags():
     env = RobosuiteEnv("Lift", horizon=4, seed=0)
     rollout = env.rollout(10, break_when_any_done=True)
@@ -169,19 +187,37 @@ def test_fast_rendering_drops_reflections_for_every_reset():
     images = {}
     for fast in (False, True):
         env = RobosuiteEnv("Lift", cameras=["agentview"], image_size=64, seed=0, fast_render=fast)
-        context = env.robosuite_env.sim._render_context_offscreen
-        assert context.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] == (0 if fast else 1)
+        scene = env.robosuite_env.sim._render_context_offscreen.scn
+        assert scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] == (0 if fast else 1)
+        del scene  # no reference may outlive the env (tests/test_envs.py, "freed" above)
         env.set_seed(0)
         first = env.reset()[OBSERVATION, "agentview_image"]
         env.set_seed(0)
         images[fast] = env.reset()[OBSERVATION, "agentview_image"]
-        # the same scene renders the same, but for the border row, which llvmpipe leaves
-        # varying between renders without the table's reflection (a crop drops it)
-        torch.testing.assert_close(images[fast][:, 1:-1, 1:-1], first[:, 1:-1, 1:-1])
+        torch.testing.assert_close(images[fast], first)  # the same scene renders the same
         env.close()
     difference = (images[True].float() - images[False].float()).abs()
     assert difference.max() > 0, "fast rendering gave robosuite's images"
     assert difference.mean() < 10, "fast rendering shows another scene"
+
+
+def test_an_env_renders_the_same_after_another_env_is_freed():
+    """robosuite renders into the current GL context: freeing another env's unbinds it."""
+    import gc
+
+    env = RobosuiteEnv("Lift", cameras=["agentview"], image_size=64, seed=0)
+    try:
+        env.set_seed(0)
+        before = env.reset()[OBSERVATION, "agentview_image"]
+        other = RobosuiteEnv("Lift", cameras=["agentview"], image_size=64)
+        other.close()
+        del other
+        gc.collect()  # frees its GL context
+        for _ in range(2):
+            env.set_seed(0)
+            torch.testing.assert_close(env.reset()[OBSERVATION, "agentview_image"], before)
+    finally:
+        env.close()
 
 
 @pytest.fixture(scope="module")

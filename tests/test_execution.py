@@ -1,5 +1,6 @@
 import math
 
+import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
@@ -140,3 +141,40 @@ def test_evaluation_counts_an_unstable_episode_as_failed_and_goes_on(caplog, tmp
         )
     assert successes == [False, False] and lengths == [3, 10]
     assert "became unstable" in caplog.text
+
+
+def test_evaluation_workers_run_the_episodes_of_one_process(tmp_path):
+    """Two workers taking seeds as they free up: the same episodes, videos of the first seeds."""
+    import imageio.v2 as imageio
+
+    from rcp_modules.policy.presets import preset
+    from rcp_modules.train.evaluation import EvalConfig, evaluate_policy
+    from rcp_modules.train.trainer import PolicySpec
+
+    model = preset("small", embed_dim=32, num_heads=4, num_blocks=1, encoder_layers=1)
+    spec = PolicySpec(
+        model=model.to_dict(),
+        action_dim=8,
+        state={"robot0_eef_pos": 3},
+        cameras={"agentview_image": [32, 32]},
+    )
+    torch.manual_seed(0)
+    weights = spec.build().state_dict()
+    env_kwargs = {"task": "Lift", "cameras": ["agentview"], "image_size": 32, "horizon": 4}
+    results, videos = {}, {}
+    for workers in (1, 2):
+        config = EvalConfig(episodes=3, workers=workers, video=True, video_episodes=2)
+        out = tmp_path / f"workers{workers}"
+        results[workers] = evaluate_policy(
+            spec.to_dict(), weights, env_kwargs, config, progress=False, video_dir=out
+        )
+        assert sorted(p.name for p in out.iterdir()) == [
+            "episode_1000000.mp4",
+            "episode_1000001.mp4",
+        ]
+        videos[workers] = [np.stack(imageio.mimread(p)) for p in sorted(out.iterdir())]
+    assert results[1].seeds == results[2].seeds == [1_000_000, 1_000_001, 1_000_002]
+    assert results[1].lengths == results[2].lengths == [4, 4, 4]
+    assert not np.array_equal(videos[1][0], videos[1][1])  # the seeds start apart
+    for one, two in zip(videos[1], videos[2], strict=True):
+        assert np.abs(one.astype(int) - two.astype(int)).max() <= 2

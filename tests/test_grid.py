@@ -149,6 +149,31 @@ def test_a_run_directory_of_another_command_is_refused(tmp_path):
         other.run(cells(["Lift"], ["rcp"], [0]), log=lambda _: None)
 
 
+def test_a_grid_of_evaluation_overrides_starts_from_another_grids_checkpoints(tmp_path):
+    trained = make_grid(tmp_path, FakeRecipe(tmp_path))
+    trained.run(cells(["Lift"], ["rcp"], [0]), log=lambda _: None)
+    recipe = FakeRecipe(tmp_path)
+    receding = Grid(
+        tmp_path,
+        Path("receding"),
+        tmp_path / "docs" / "receding.json",
+        episodes=3,
+        runner=recipe,
+        overrides=["eval.execution=receding"],
+        checkpoints_from=Path("runs"),
+    )
+    receding.run(cells(["Lift"], ["rcp"], [0]), log=lambda _: None)
+    assert recipe.calls[0][-2:] == [
+        "eval.execution=receding",
+        "resume=runs/Lift_rcp_seed0/checkpoint.pt",
+    ]  # its own stopped checkpoint is not resumed: the evaluation restarts from the trained one
+    assert "resume=runs/Lift_rcp_seed0/checkpoint.pt" in receding.command(Cell("Lift", "rcp", 0))
+    receding.run(cells(["Lift"], ["rcp"], [0]), log=lambda _: None)
+    assert len(recipe.calls) == 1  # reused
+    with pytest.raises(FileNotFoundError, match=r"Lift_act_seed0 starts from runs/Lift_act_seed0"):
+        receding.run(cells(["Lift"], ["act"], [0]), log=lambda _: None)
+
+
 def test_the_grid_command_runs_a_real_cell_and_reuses_it(tmp_path):
     command = [
         sys.executable,
@@ -166,6 +191,17 @@ def test_the_grid_command_runs_a_real_cell_and_reuses_it(tmp_path):
     assert (tmp_path / "runs" / "tiny" / "Lift_rcp_seed0" / "cell.log").is_file()
     again = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert again.returncode == 0 and "reused" in again.stdout
+
+    # The same weights evaluated again with another execution, without a training step.
+    name = command.index("tiny")
+    receding = [*command[:name], "tiny_receding", *command[name + 1 :]]
+    receding += ["--checkpoints-from", "tiny", "eval.execution=receding", "eval.replan_every=2"]
+    done = subprocess.run(receding, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-3000:]
+    (evaluated,) = json.loads((tmp_path / "docs" / "tiny_receding.json").read_text())["cells"]
+    assert evaluated["train_steps"] == 4 and evaluated["eval_seeds"] == cell["eval_seeds"]
+    rows = (tmp_path / "runs" / "tiny_receding" / "Lift_rcp_seed0" / "metrics.csv").read_text()
+    assert rows == (tmp_path / "runs" / "tiny" / "Lift_rcp_seed0" / "metrics.csv").read_text()
 
 
 def test_two_grid_processes_on_one_summary_keep_each_others_cells(tmp_path):

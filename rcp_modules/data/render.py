@@ -62,7 +62,7 @@ from rcp_modules.data.robomimic import (
     read_meta,
 )
 from rcp_modules.envs import RobosuiteEnv
-from rcp_modules.envs.robosuite_env import simplify_rendering, upright
+from rcp_modules.envs.robosuite_env import make_render_current, simplify_rendering, upright
 from rcp_modules.keys import camera_name
 
 CAMERAS = ("agentview", "robot0_eye_in_hand")
@@ -229,6 +229,7 @@ def _checked_keys(path, demo: Episode, raw: Mapping, check_keys: Sequence[str]) 
 
 def _observe(env: RobosuiteEnv) -> dict[str, np.ndarray]:
     # robosuite refreshes observables while stepping; force_update reads them from the state set
+    make_render_current(env.robosuite_env)
     return env.robosuite_env._get_observations(force_update=True)
 
 

@@ -115,6 +115,11 @@ def robosuite_kwargs(
     }
 
 
+MODEL_SEED = 0
+"""Seeds the draws robosuite makes while it builds a task's scene (Lift's cube size): every env,
+in every process, builds the same scene, so that an episode depends on its reset seed alone."""
+
+
 def make_robosuite(task: str, seed: int | None = None, **kwargs):
     """A raw robosuite env: ``robosuite.make(task, **robosuite_kwargs(**kwargs))`` with the
     task's number of robots."""
@@ -132,13 +137,26 @@ def simplify_rendering(env) -> None:
     image's cost: without it an env step with two 84x84 cameras is about 2x cheaper
     (``benchmarks/render_cost.py``). The
     images differ (a table without the reflection), so demos and evaluation must render alike:
-    :class:`RobosuiteEnv` ``fast_render`` and the files' metadata carry it. Without the
-    reflection a few pixels of the image's border row can differ between two renders of the
-    same scene here (seen in llvmpipe; the policy's crop drops the border).
+    :class:`RobosuiteEnv` ``fast_render`` and the files' metadata carry it.
     """
     context = env.sim._render_context_offscreen
     if context is not None:
         context.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+
+
+def make_render_current(env) -> None:
+    """Make a raw robosuite env's offscreen GL context the current one, before it renders.
+
+    robosuite renders into whichever context is current and makes its own current only when it
+    builds it; freeing another env's context (``eglReleaseThread`` when it is closed or
+    collected) unbinds it, after which images come back with a stale border row that varies
+    from render to render (seen here in llvmpipe). A render context collected after another
+    env was built also deletes that env's GL objects: keep no reference to an env's render
+    context past :meth:`RobosuiteEnv.close`.
+    """
+    context = env.sim._render_context_offscreen
+    if context is not None:
+        context.gl_ctx.make_current()
 
 
 def upright(image: np.ndarray) -> np.ndarray:
@@ -158,7 +176,8 @@ class RobosuiteEnv(EnvBase):
         cameras: camera names to render, e.g. ``["agentview"]``; none by default.
         image_size: square camera resolution.
         horizon: steps before truncation (default: :data:`TASK_HORIZONS`, else 500).
-        seed: seed of the first reset; :meth:`set_seed` reseeds the next reset.
+        seed: seed of the first reset (``None``: drawn from entropy); :meth:`set_seed` reseeds
+            the next reset. The scene itself is built from :data:`MODEL_SEED`.
         terminate_on_success: end the episode (``terminated``) at the first success.
         fast_render: render the cameras without reflections (:func:`simplify_rendering`,
             about 2x cheaper on a CPU; slightly other images).
@@ -191,7 +210,7 @@ class RobosuiteEnv(EnvBase):
         self._space = globals()["action_space"](action_space)
         self._env = make_robosuite(
             task,
-            seed,
+            MODEL_SEED,
             robot=robot,
             action_space_name=action_space,
             cameras=cameras,
@@ -203,6 +222,8 @@ class RobosuiteEnv(EnvBase):
         self.fast_render = fast_render
         if fast_render:
             simplify_rendering(self._env)
+        self._set_seed(seed)
+        make_render_current(self._env)
         sample = self._env.reset()
         self._grippers = gripper_indices(self._env)
         self._gripper_commands = [GRIPPER_OPEN] * len(self._grippers)
@@ -277,6 +298,7 @@ class RobosuiteEnv(EnvBase):
         )
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        make_render_current(self._env)
         raw = self._env.reset()
         self._gripper_commands = [GRIPPER_OPEN] * len(self._grippers)
         self._steps = 0
@@ -288,6 +310,7 @@ class RobosuiteEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get(ACTION).detach().cpu().numpy().astype(np.float64)
+        make_render_current(self._env)
         raw, reward, _, _ = self._env.step(action)
         self._gripper_commands = [
             gripper_state(action[i], previous)

@@ -86,6 +86,43 @@ def save_video(frames: torch.Tensor, path: Path, fps: int = 20) -> Path:
     return path
 
 
+class EpisodeRunner:
+    """One env and one actor, built once, that run seeded episodes one at a time."""
+
+    def __init__(
+        self,
+        make_env: Callable[[], RobosuiteEnv],
+        make_actor: Callable[[], TensorDictModuleBase],
+    ) -> None:
+        from torchrl.envs import InitTracker, TransformedEnv
+
+        self.env = TransformedEnv(make_env(), InitTracker())
+        self.camera = (
+            camera_name(self.env.base_env.cameras[0]) if self.env.base_env.cameras else None
+        )
+        self.actor = make_actor()
+
+    def run(self, seed: int, video_dir: Path | None = None) -> tuple[bool, int]:
+        """One episode from ``seed``: its success and length; with ``video_dir`` and a camera,
+        saves ``<video_dir>/episode_<seed>.mp4`` (the first camera's observation frames)."""
+        self.env.set_seed(int(seed))
+        if hasattr(self.actor, "reset"):
+            self.actor.reset()
+        with torch.no_grad():
+            rollout = self.env.rollout(
+                self.env.base_env.horizon, self.actor, break_when_any_done=True
+            )
+        if video_dir is not None and self.camera is not None:
+            frames = torch.cat(
+                [rollout[OBSERVATION, self.camera], rollout["next", OBSERVATION, self.camera][-1:]]
+            )
+            save_video(frames, Path(video_dir) / f"episode_{seed}.mp4")
+        return bool(rollout["next", SUCCESS].any()), rollout.shape[0]
+
+    def close(self) -> None:
+        self.env.close()
+
+
 def run_episodes(
     make_env: Callable[[], RobosuiteEnv],
     make_actor: Callable[[], TensorDictModuleBase],
@@ -99,32 +136,17 @@ def run_episodes(
     With ``video_dir`` and a rendered camera, the first ``video_episodes`` episodes are saved as
     ``<video_dir>/episode_<seed>.mp4`` (the first camera's observation frames).
     """
-    from torchrl.envs import InitTracker, TransformedEnv
-
-    env = TransformedEnv(make_env(), InitTracker())
-    camera = camera_name(env.base_env.cameras[0]) if env.base_env.cameras else None
-    actor = make_actor()
+    runner = EpisodeRunner(make_env, make_actor)
     successes, lengths = [], []
     try:
-        with torch.no_grad():
-            for seed in tqdm(seeds, desc="evaluation", unit="episode", disable=not progress):
-                env.set_seed(int(seed))
-                if hasattr(actor, "reset"):
-                    actor.reset()
-                rollout = env.rollout(env.base_env.horizon, actor, break_when_any_done=True)
-                successes.append(bool(rollout["next", SUCCESS].any()))
-                lengths.append(rollout.shape[0])
-                if (
-                    video_dir is not None
-                    and camera is not None
-                    and len(successes) <= video_episodes
-                ):
-                    frames = torch.cat(
-                        [rollout[OBSERVATION, camera], rollout["next", OBSERVATION, camera][-1:]]
-                    )
-                    save_video(frames, Path(video_dir) / f"episode_{seed}.mp4")
+        bar = tqdm(seeds, desc="evaluation", unit="episode", disable=not progress)
+        for i, seed in enumerate(bar):
+            success, length = runner.run(seed, video_dir if i < video_episodes else None)
+            successes.append(success)
+            lengths.append(length)
+            bar.set_postfix(success=f"{sum(successes)}/{len(successes)}")
     finally:
-        env.close()
+        runner.close()
     return successes, lengths
 
 
@@ -166,40 +188,21 @@ class EvalConfig:
         return [self.seed_offset + i for i in range(self.episodes)]
 
 
-def _policy_episodes(
-    spec: dict,
-    state_dict: dict,
-    env_kwargs: dict,
-    config: EvalConfig,
-    seeds,
-    progress,
-    video_dir=None,
-    onnx_path: Path | None = None,
-    threads: int | None = None,
-) -> tuple:
-    def make_actor():
-        if config.backend == "onnx":
-            from rcp_modules.deploy.onnx_policy import OnnxPolicy
+def _make_actor(
+    spec: dict, state_dict: dict, config: EvalConfig, onnx_path: Path | None, threads: int | None
+) -> TensorDictModuleBase:
+    if config.backend == "onnx":
+        from rcp_modules.deploy.onnx_policy import OnnxPolicy
 
-            chunker = OnnxPolicy(onnx_path, threads)
-        else:
-            from rcp_modules.train.trainer import PolicySpec, make_actor
+        chunker = OnnxPolicy(onnx_path, threads)
+    else:
+        from rcp_modules.train.trainer import PolicySpec, make_actor
 
-            policy = PolicySpec(**spec).build()
-            policy.load_state_dict(state_dict)
-            chunker = make_actor(policy.eval())
-        return executor(
-            chunker, config.execution, chunker_horizon(chunker), config.decay, config.replan_every
-        )
-
-    video_dir = video_dir if config.video else None
-    return run_episodes(
-        lambda: RobosuiteEnv(**env_kwargs),
-        make_actor,
-        seeds,
-        progress,
-        video_dir,
-        config.video_episodes,
+        policy = PolicySpec(**spec).build()
+        policy.load_state_dict(state_dict)
+        chunker = make_actor(policy.eval())
+    return executor(
+        chunker, config.execution, chunker_horizon(chunker), config.decay, config.replan_every
     )
 
 
@@ -208,12 +211,21 @@ def chunker_horizon(chunker: TensorDictModuleBase) -> int:
     return chunker.action_horizon
 
 
-def _worker(args) -> tuple:
+_WORKER_RUNNER: EpisodeRunner | None = None
+
+
+def _start_worker(spec, state_dict, env_kwargs, config, onnx_path) -> None:
+    """A worker process's env and actor (one torch thread), built once for all its episodes."""
+    global _WORKER_RUNNER
     torch.set_num_threads(1)
-    spec, state_dict, env_kwargs, config, seeds, video_dir, onnx_path = args
-    return _policy_episodes(
-        spec, state_dict, env_kwargs, config, seeds, False, video_dir, onnx_path, threads=1
+    _WORKER_RUNNER = EpisodeRunner(
+        lambda: RobosuiteEnv(**env_kwargs),
+        lambda: _make_actor(spec, state_dict, config, onnx_path, threads=1),
     )
+
+
+def _worker_episode(seed: int, video_dir: Path | None) -> tuple[bool, int]:
+    return _WORKER_RUNNER.run(seed, video_dir)
 
 
 def evaluate_policy(
@@ -230,8 +242,10 @@ def evaluate_policy(
     processes (fewer when there are fewer seeds).
 
     With ``config.backend == "onnx"`` the actor runs ``onnx_path`` (an export of the same
-    policy) on onnxruntime instead of PyTorch. Worker ``i`` runs seeds ``i, i + workers, ...``;
-    results are put back in seed order.
+    policy) on onnxruntime instead of PyTorch. Each worker builds its env and actor once and
+    takes the next seed whenever it finishes an episode, so a long failed episode holds up no
+    other worker; the progress bar counts finished episodes and successes. Results are in seed
+    order, whichever worker ran them.
     """
     if config.backend == "onnx" and onnx_path is None:
         raise ValueError("eval.backend='onnx' needs the exported model (onnx_path)")
@@ -239,32 +253,53 @@ def evaluate_policy(
     if not seeds:
         raise ValueError("no evaluation seeds")
     state_dict = {name: value.cpu() for name, value in state_dict.items()}
+    video_dir = video_dir if config.video else None
     workers = min(config.workers, len(seeds))
     if workers == 1:
-        successes, lengths = _policy_episodes(
-            spec, state_dict, env_kwargs, config, seeds, progress, video_dir, onnx_path
+        successes, lengths = run_episodes(
+            lambda: RobosuiteEnv(**env_kwargs),
+            lambda: _make_actor(spec, state_dict, config, onnx_path, threads=None),
+            seeds,
+            progress,
+            video_dir,
+            config.video_episodes,
         )
         return EvalResult.from_episodes(seeds, successes, lengths)
     import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures import ProcessPoolExecutor, as_completed
     from concurrent.futures.process import BrokenProcessPool
 
-    chunks = [seeds[i::workers] for i in range(workers)]
-    jobs = [
-        (spec, state_dict, env_kwargs, config, chunk, video_dir if i == 0 else None, onnx_path)
-        for i, chunk in enumerate(chunks)
-    ]
+    by_seed = {}
     try:
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-            parts = list(pool.map(_worker, jobs))
+        with ProcessPoolExecutor(
+            workers,
+            mp_context=mp.get_context("spawn"),
+            initializer=_start_worker,
+            initargs=(spec, state_dict, env_kwargs, config, onnx_path),
+        ) as pool:
+            episodes = {
+                pool.submit(
+                    _worker_episode, seed, video_dir if i < config.video_episodes else None
+                ): seed
+                for i, seed in enumerate(seeds)
+            }
+            bar = tqdm(total=len(seeds), desc="evaluation", unit="episode", disable=not progress)
+            with bar:
+                for done in as_completed(episodes):
+                    by_seed[episodes[done]] = done.result()
+                    bar.update()
+                    bar.set_postfix(
+                        success=f"{sum(ok for ok, _ in by_seed.values())}/{len(by_seed)}"
+                    )
     except BrokenProcessPool as error:
         raise RuntimeError(
             f"an evaluation worker process died ({error}); the {workers} workers were "
             f"running seeds {seeds[0]}..{seeds[-1]}; no result was written. Rerun with "
             "eval.workers=1 to see the failing episode's error in this process"
         ) from error
-    results = [EvalResult.from_episodes(c, *part) for c, part in zip(chunks, parts, strict=True)]
-    return merge_results(results, seeds)
+    return EvalResult.from_episodes(
+        seeds, [by_seed[s][0] for s in seeds], [by_seed[s][1] for s in seeds]
+    )
 
 
 def merge_results(parts: Sequence[EvalResult], seeds: Sequence[int]) -> EvalResult:

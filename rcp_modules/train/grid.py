@@ -130,6 +130,11 @@ class Grid:
     ``runner(argv, log, cwd, threads) -> exit status`` runs one recipe command (a subprocess
     by default); ``threads`` (``OMP_NUM_THREADS``) caps each cell's torch threads, so that a
     grid can leave cores to other work: it is recorded with each cell, as its machine.
+
+    ``checkpoints_from`` (another grid's ``out_dir``): each cell starts from that grid's trained
+    cell of the same name (``resume=``, part of the cell's command), so a grid of evaluation
+    overrides (``eval.execution=receding``, ...) scores the same weights without training them
+    again.
     """
 
     def __init__(
@@ -143,8 +148,10 @@ class Grid:
         runner: Callable[[list[str], Path, Path, int | None], int] = run_subprocess,
         title: str = "Success grid",
         threads: int | None = None,
+        checkpoints_from: Path | str | None = None,
     ) -> None:
         self.threads = threads
+        self.checkpoints_from = Path(checkpoints_from) if checkpoints_from is not None else None
         self.root, self.out_dir, self.summary_path = Path(root), Path(out_dir), Path(summary_path)
         self.episodes, self.seed_offset = episodes, seed_offset
         self.overrides, self.runner, self.title = list(overrides), runner, title
@@ -156,9 +163,19 @@ class Grid:
     def run_dir(self, cell: Cell) -> Path:
         return self.out_dir / cell.name
 
+    def source_checkpoint(self, cell: Cell) -> Path | None:
+        """The trained checkpoint this cell starts from (``checkpoints_from``), if any."""
+        if self.checkpoints_from is None:
+            return None
+        return self.checkpoints_from / cell.name / "checkpoint.pt"
+
+    def argv(self, cell: Cell) -> list[str]:
+        source = self.source_checkpoint(cell)
+        overrides = [*self.overrides, *([f"resume={source}"] if source else [])]
+        return cell.command(self.run_dir(cell), self.episodes, self.seed_offset, overrides)
+
     def command(self, cell: Cell) -> str:
-        argv = cell.command(self.run_dir(cell), self.episodes, self.seed_offset, self.overrides)
-        return "python " + shlex.join(argv)
+        return "python " + shlex.join(self.argv(cell))
 
     def finished(self, cell: Cell) -> dict[str, Any] | None:
         """The cell's record if it ran to the end with this command; raises on another command."""
@@ -183,8 +200,14 @@ class Grid:
         run_dir.mkdir(parents=True, exist_ok=True)
         run = {"command": self.command(cell), "machine": machine(), "threads": self.threads}
         write_atomic(run_dir / "cell.json", json.dumps(run, indent=2) + "\n")
-        argv = cell.command(self.run_dir(cell), self.episodes, self.seed_offset, self.overrides)
-        if (run_dir / "checkpoint.pt").is_file():
+        argv = self.argv(cell)
+        source = self.source_checkpoint(cell)
+        if source is not None and not (self.root / source).is_file():
+            raise FileNotFoundError(
+                f"cell {cell.name} starts from {source}, which does not exist: train that cell "
+                f"first (the grid of {self.checkpoints_from})"
+            )
+        if source is None and (run_dir / "checkpoint.pt").is_file():
             argv.append(f"resume={self.run_dir(cell) / 'checkpoint.pt'}")
         log = run_dir / "cell.log"
         status = self.runner(argv, log, self.root, self.threads)
