@@ -7,7 +7,15 @@ from pathlib import Path
 
 import pytest
 
-from rcp_modules.train.grid import Cell, Grid, cells, paired_differences, summarize
+from rcp_modules.train.grid import (
+    Cell,
+    Grid,
+    cells,
+    evaluation_for,
+    paired_differences,
+    recorded_evaluation,
+    summarize,
+)
 from tests.test_recipe import ROOT, SHORT_RUN, TINY
 
 
@@ -28,8 +36,9 @@ def record(task, policy, seed, success, first=1_000_000, train_s=10.0):
 class FakeRecipe:
     """Stands in for the recipe: writes results.json (and a checkpoint) into the cell's run dir."""
 
-    def __init__(self, root: Path, fail: set[str] = frozenset()) -> None:
+    def __init__(self, root: Path, fail: set[str] = frozenset(), evaluation=None) -> None:
         self.root, self.fail, self.calls = root, set(fail), []
+        self.evaluation = evaluation  # None: as the recipe acts with argv's overrides
 
     def __call__(self, argv, log, cwd, threads):
         self.calls.append(argv)
@@ -43,6 +52,7 @@ class FakeRecipe:
         seed = int(next(a for a in argv if a.startswith("seed=")).split("=")[1])
         success = [True, seed % 2 == 0, "rcp" in argv[0]]
         results = {
+            "evaluation": self.evaluation or evaluation_for(argv),
             "success_rate": sum(success) / 3,
             "n_episodes": 3,
             "train_wall_s": 5.0,
@@ -139,6 +149,29 @@ def test_finished_cells_are_reused_and_a_failed_cell_resumes(tmp_path):
     # Other overrides make other commands: those cells run again.
     make_grid(tmp_path, idle, overrides=["train.lr=1e-4"]).run(grid_cells[:1], log=lambda _: None)
     assert idle.calls[0][-1] == "train.lr=1e-4"
+
+
+def test_a_cell_evaluated_with_another_default_is_evaluated_again(tmp_path):
+    """A changed eval default (e.g. eval.decay) leaves the command alone: the record's
+    "evaluation" tells, and the cell is evaluated again from its own checkpoint."""
+    lift = cells(["Lift"], ["rcp"], [0])
+    old = {**evaluation_for(), "decay": evaluation_for()["decay"] / 2}
+    make_grid(tmp_path, FakeRecipe(tmp_path, evaluation=old)).run(lift, log=lambda _: None)
+    recipe = FakeRecipe(tmp_path)
+    (record,) = make_grid(tmp_path, recipe).run(lift, log=lambda _: None)["cells"]
+    assert recipe.calls[0][-1] == "resume=runs/Lift_rcp_seed0/checkpoint.pt"
+    assert record["evaluation"] == evaluation_for()
+    make_grid(tmp_path, recipe).run(lift, log=lambda _: None)
+    assert len(recipe.calls) == 1  # now it is reused
+    # a record from before results.json said how it acted: the defaults of then
+    legacy = {"execution": "ensemble", "success": [True], "command": "python ..."}
+    assert recorded_evaluation(legacy) == {
+        "execution": "ensemble",
+        "decay": 0.01,
+        "replan_every": 8,
+    }
+    chosen = evaluation_for(["eval.decay=0.5", "train.lr=1e-4", "eval.execution=receding"])
+    assert (chosen["decay"], chosen["execution"]) == (0.5, "receding")
 
 
 def test_a_run_directory_of_another_command_is_refused(tmp_path):

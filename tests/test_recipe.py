@@ -129,6 +129,7 @@ def test_onnx_int8_evaluation(tmp_path):
     assert "backend=onnx+int8" in done.stdout
 
 
+@pytest.mark.slow  # 2 minutes; camera training steps: test_images.py; camera evaluation with videos in workers: test_execution.py
 def test_rgb_run_saves_evaluation_videos(tmp_path):
     run_dir = tmp_path / "run"
     command = recipe_command(

@@ -188,6 +188,15 @@ class EvalConfig:
         return [self.seed_offset + i for i in range(self.episodes)]
 
 
+EVALUATION_SETTINGS = ("execution", "decay", "replan_every")
+"""The eval.* fields that decide how a checkpoint acts, beside its seeds and episodes."""
+
+
+def evaluation_settings(config: EvalConfig) -> dict:
+    """How ``config`` executes chunks, as ``results.json`` records it (``"evaluation"``)."""
+    return {name: getattr(config, name) for name in EVALUATION_SETTINGS}
+
+
 def _make_actor(
     spec: dict, state_dict: dict, config: EvalConfig, onnx_path: Path | None, threads: int | None
 ) -> TensorDictModuleBase:

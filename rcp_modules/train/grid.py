@@ -25,12 +25,16 @@ from typing import Any
 
 from rcp_modules.benchmarking import machine, markdown_table
 from rcp_modules.data.collect import EVAL_SEED_OFFSET
-from rcp_modules.train.evaluation import wilson_interval
+from rcp_modules.train.evaluation import EVALUATION_SETTINGS, wilson_interval
 from rcp_modules.train.trainer import POLICIES
 
 TASKS = ("Lift", "Stack", "PickPlaceCan", "Square", "TwoArmLift")
 SEEDS = (0, 1, 2)
+RECIPE_CONFIG = Path(__file__).resolve().parents[2] / "recipes" / "config" / "bc_rcp.yaml"
+LEGACY_EVALUATION = {"decay": 0.01, "replan_every": 8}
+"""How cells acted before ``results.json`` recorded it (``"evaluation"``): the defaults of then."""
 RECORD_KEYS = (
+    "evaluation",
     "success_rate",
     "n_episodes",
     "mean_episode_length",
@@ -105,6 +109,25 @@ def write_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+def evaluation_for(overrides: Sequence[str] = ()) -> dict[str, Any]:
+    """How a recipe run with ``overrides`` acts: ``recipes/config/bc_rcp.yaml``'s ``eval``
+    defaults (``bc_act`` keeps them) with the overrides' ``eval.*`` values."""
+    from omegaconf import OmegaConf
+
+    defaults = OmegaConf.load(RECIPE_CONFIG).eval
+    chosen = OmegaConf.from_dotlist([o for o in overrides if o.startswith("eval.")])
+    settings = OmegaConf.merge(defaults, chosen.get("eval", {}))
+    return {name: settings[name] for name in EVALUATION_SETTINGS}
+
+
+def recorded_evaluation(record: dict[str, Any]) -> dict[str, Any]:
+    """How a finished cell acted (``LEGACY_EVALUATION`` where its results did not say)."""
+    return record.get("evaluation") or {
+        "execution": record.get("execution", "ensemble"),
+        **LEGACY_EVALUATION,
+    }
+
+
 def cell_record(
     cell: Cell, run: dict[str, str], run_dir: str, results: dict[str, Any]
 ) -> dict[str, Any]:
@@ -119,6 +142,7 @@ def cell_record(
         "threads": run.get("threads"),
         "run_dir": run_dir,
         **{k: results[k] for k in RECORD_KEYS if k in results},
+        "execution": results.get("execution", "ensemble"),
         "eval_seeds": results["episodes"]["seeds"],
         "success": [bool(s) for s in results["episodes"]["success"]],
     }
@@ -163,6 +187,11 @@ class Grid:
     def run_dir(self, cell: Cell) -> Path:
         return self.out_dir / cell.name
 
+    @property
+    def evaluation(self) -> dict[str, Any]:
+        """How this grid's cells act: the recipe's ``eval`` defaults with the grid's overrides."""
+        return evaluation_for(self.overrides)
+
     def source_checkpoint(self, cell: Cell) -> Path | None:
         """The trained checkpoint this cell starts from (``checkpoints_from``), if any."""
         if self.checkpoints_from is None:
@@ -189,11 +218,22 @@ class Grid:
                 f"not\n  {command}\nchoose another output directory (--out) or remove that one"
             )
         if results.is_file() and run is not None:
-            return cell_record(cell, run, str(self.run_dir(cell)), json.loads(results.read_text()))
-        saved = self.records.get(cell.name)
-        if saved is not None and saved["command"] == command:
-            return saved
-        return None
+            record = cell_record(
+                cell, run, str(self.run_dir(cell)), json.loads(results.read_text())
+            )
+        else:
+            record = self.records.get(cell.name)
+            if record is not None and record["command"] != command:
+                record = None
+        if record is not None and recorded_evaluation(record) != self.evaluation:
+            return None  # evaluated otherwise (an older default): run it again, from its checkpoint
+        return record
+
+    def record(self, cell: Cell) -> dict[str, Any]:
+        """The record of a cell that has just run."""
+        run = json.loads((self.root / self.run_dir(cell) / "cell.json").read_text())
+        results = json.loads((self.root / self.run_dir(cell) / "results.json").read_text())
+        return cell_record(cell, run, str(self.run_dir(cell)), results)
 
     def run_cell(self, cell: Cell) -> dict[str, Any]:
         run_dir = self.root / self.run_dir(cell)
@@ -216,7 +256,7 @@ class Grid:
                 f"cell {cell.name} failed (exit status {status}); its log: {log}\n"
                 f"rerun the grid to resume it from its last checkpoint"
             )
-        return self.finished(cell)
+        return self.record(cell)
 
     def run(self, grid: Sequence[Cell], log: Callable[[str], None] = print) -> dict[str, Any]:
         """Every cell of ``grid``: reused or run, the summary rewritten after each one."""

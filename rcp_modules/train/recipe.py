@@ -26,7 +26,12 @@ from rcp_modules.keys import ANCHOR_NAME, camera_name
 from rcp_modules.policy.presets import RCPConfig, preset
 from rcp_modules.train.dataset_config import configure_from_dataset, explicit_keys
 from rcp_modules.train.distributed import Distributed, init_distributed, shutdown_distributed
-from rcp_modules.train.evaluation import EvalConfig, evaluate_policy, merge_results
+from rcp_modules.train.evaluation import (
+    EvalConfig,
+    evaluate_policy,
+    evaluation_settings,
+    merge_results,
+)
 from rcp_modules.train.trainer import (
     POLICIES,
     PolicySpec,
@@ -400,6 +405,7 @@ def run(
         "policy": spec.policy,
         "model": cfg.model.preset,
         "execution": eval_cfg.execution,
+        "evaluation": evaluation_settings(eval_cfg),
         "backend": eval_cfg.backend,
         "quantize": eval_cfg.quantize,
         "world_size": dist.world_size,
