@@ -138,6 +138,7 @@ def test_finished_cells_are_reused_and_a_failed_cell_resumes(tmp_path):
     assert len(summary["cells"]) == 4 and {g["policy"] for g in summary["groups"]} == {"rcp", "act"}
     markdown = (tmp_path / "docs" / "grid.md").read_text()
     assert "python recipes/bc_act.py env=Lift seed=1" in markdown and "| Lift | rcp |" in markdown
+    assert f"temporal ensembling, m = {evaluation_for()['decay']})" in markdown
     assert (tmp_path / "docs" / "grid.png").stat().st_size > 0
 
     # A fresh clone: no run directories, only the committed summary.

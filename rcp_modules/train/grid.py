@@ -128,6 +128,15 @@ def recorded_evaluation(record: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def acting(evaluation: dict[str, Any]) -> str:
+    """How a cell executed its chunks, in words for the summary."""
+    if evaluation["execution"] == "ensemble":
+        return f"temporal ensembling, m = {evaluation['decay']}"
+    if evaluation["execution"] == "receding":
+        return f"receding horizon, replanning every {evaluation['replan_every']} steps"
+    return "open-loop chunks"
+
+
 def cell_record(
     cell: Cell, run: dict[str, str], run_dir: str, results: dict[str, Any]
 ) -> dict[str, Any]:
@@ -422,7 +431,8 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         ],
     )
     commands = "\n".join(
-        f"- `{r['command']}` (torch threads: {r.get('threads') or 'all'}; train {r['train_wall_s']:.0f} s)"
+        f"- `{r['command']}` (torch threads: {r.get('threads') or 'all'}; train "
+        f"{r['train_wall_s']:.0f} s; {acting(recorded_evaluation(r))})"
         for r in summary["cells"]
     )
     machines = "; ".join(summary["machines"]) or "none yet"
