@@ -223,8 +223,7 @@ class RobosuiteEnv(EnvBase):
         if fast_render:
             simplify_rendering(self._env)
         self._set_seed(seed)
-        make_render_current(self._env)
-        sample = self._env.reset()
+        sample = self._env.reset()  # robosuite has just made its render context current
         self._grippers = gripper_indices(self._env)
         self._gripper_commands = [GRIPPER_OPEN] * len(self._grippers)
         self._steps = 0

@@ -188,6 +188,7 @@ class Grid:
         self.root, self.out_dir, self.summary_path = Path(root), Path(out_dir), Path(summary_path)
         self.episodes, self.seed_offset = episodes, seed_offset
         self.overrides, self.runner, self.title = list(overrides), runner, title
+        self.evaluation = evaluation_for(self.overrides)  # how this grid's cells act
         self.records: dict[str, dict[str, Any]] = {}
         if self.summary_path.is_file():
             saved = json.loads(self.summary_path.read_text())
@@ -195,11 +196,6 @@ class Grid:
 
     def run_dir(self, cell: Cell) -> Path:
         return self.out_dir / cell.name
-
-    @property
-    def evaluation(self) -> dict[str, Any]:
-        """How this grid's cells act: the recipe's ``eval`` defaults with the grid's overrides."""
-        return evaluation_for(self.overrides)
 
     def source_checkpoint(self, cell: Cell) -> Path | None:
         """The trained checkpoint this cell starts from (``checkpoints_from``), if any."""
@@ -227,9 +223,7 @@ class Grid:
                 f"not\n  {command}\nchoose another output directory (--out) or remove that one"
             )
         if results.is_file() and run is not None:
-            record = cell_record(
-                cell, run, str(self.run_dir(cell)), json.loads(results.read_text())
-            )
+            record = self.record(cell)
         else:
             record = self.records.get(cell.name)
             if record is not None and record["command"] != command:
