@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from omegaconf import OmegaConf
 
 from rcp_modules.train.grid import (
     Cell,
@@ -15,7 +16,9 @@ from rcp_modules.train.grid import (
     paired_differences,
     recorded_evaluation,
     summarize,
+    training_for,
 )
+from rcp_modules.train.recipe import training_settings
 from tests.test_recipe import ROOT, SHORT_RUN, TINY
 
 
@@ -36,9 +39,12 @@ def record(task, policy, seed, success, first=1_000_000, train_s=10.0):
 class FakeRecipe:
     """Stands in for the recipe: writes results.json (and a checkpoint) into the cell's run dir."""
 
-    def __init__(self, root: Path, fail: set[str] = frozenset(), evaluation=None) -> None:
+    def __init__(
+        self, root: Path, fail: set[str] = frozenset(), evaluation=None, steps=None
+    ) -> None:
         self.root, self.fail, self.calls = root, set(fail), []
         self.evaluation = evaluation  # None: as the recipe acts with argv's overrides
+        self.steps = steps  # None: as the recipe trains with argv's overrides
 
     def __call__(self, argv, log, cwd, threads):
         self.calls.append(argv)
@@ -51,8 +57,12 @@ class FakeRecipe:
             return 1
         seed = int(next(a for a in argv if a.startswith("seed=")).split("=")[1])
         success = [True, seed % 2 == 0, "rcp" in argv[0]]
+        training = training_for("rcp" if "rcp" in argv[0] else "act", argv[1:])
+        if self.steps is not None:
+            training = {**training, "train": {**training["train"], "steps": self.steps}}
         results = {
             "evaluation": self.evaluation or evaluation_for(argv),
+            "training": training,
             "success_rate": sum(success) / 3,
             "n_episodes": 3,
             "train_wall_s": 5.0,
@@ -175,6 +185,42 @@ def test_a_cell_evaluated_with_another_default_is_evaluated_again(tmp_path):
     assert (chosen["decay"], chosen["execution"]) == (0.5, "receding")
 
 
+def test_a_cell_trained_with_another_default_is_trained_again(tmp_path):
+    """A changed training default (e.g. env.proprio_keys) leaves the command alone: the run's
+    recorded settings tell, and the cell trains from scratch, its old run kept beside it."""
+    lift = cells(["Lift"], ["rcp"], [0])
+    make_grid(tmp_path, FakeRecipe(tmp_path, steps=7)).run(lift, log=lambda _: None)
+    recipe, lines = FakeRecipe(tmp_path), []
+    (record,) = make_grid(tmp_path, recipe).run(lift, log=lines.append)["cells"]
+    assert not any(a.startswith("resume=") for a in recipe.calls[0])  # not from the old weights
+    assert lines[0] == (
+        "[1/1] Lift_rcp_seed0: trained otherwise than its command trains now (train.steps): "
+        "training it again (its old run: runs/Lift_rcp_seed0.superseded)"
+    )
+    assert record["training"]["train"]["steps"] == training_for("rcp")["train"]["steps"]
+    old = json.loads((tmp_path / "runs/Lift_rcp_seed0.superseded/results.json").read_text())
+    assert old["training"]["train"]["steps"] == 7
+    make_grid(tmp_path, recipe).run(lift, log=lambda _: None)
+    assert len(recipe.calls) == 1  # now it is reused
+
+    # A run stopped during training: its hydra config says how its checkpoint was trained.
+    stack = Cell("Stack", "rcp", 0)
+    grid = make_grid(tmp_path, recipe)
+    run_dir = tmp_path / grid.run_dir(stack)
+    (run_dir / ".hydra").mkdir(parents=True)
+    (run_dir / "checkpoint.pt").write_bytes(b"")
+    (run_dir / "cell.json").write_text(json.dumps({"command": grid.command(stack)}))
+    (run_dir / ".hydra" / "config.yaml").write_text("env:\n  proprio_keys: [robot0_eef_pos]\n")
+    assert grid.changed_training(stack, None) == ["env.proprio_keys"]
+    grid.run([stack], log=lambda _: None)
+    assert not any(a.startswith("resume=") for a in recipe.calls[-1])
+    assert (tmp_path / "runs/Stack_rcp_seed0.superseded/checkpoint.pt").is_file()
+
+    # A record from before runs recorded their settings, with no run directory to read.
+    unrecorded = {k: v for k, v in record.items() if k != "training"}
+    assert grid.changed_training(Cell("Square", "rcp", 0), unrecorded) == ["unrecorded settings"]
+
+
 def test_a_run_directory_of_another_command_is_refused(tmp_path):
     make_grid(tmp_path, FakeRecipe(tmp_path)).run(cells(["Lift"], ["rcp"], [0]), log=lambda _: None)
     (tmp_path / "docs" / "grid.json").unlink()
@@ -223,6 +269,8 @@ def test_the_grid_command_runs_a_real_cell_and_reuses_it(tmp_path):
     (cell,) = summary["cells"]
     assert cell["eval_seeds"] == [1_000_000, 1_000_001] and cell["train_steps"] == 4
     assert (tmp_path / "runs" / "tiny" / "Lift_rcp_seed0" / "cell.log").is_file()
+    hydra_config = OmegaConf.load(tmp_path / "runs" / "tiny" / "Lift_rcp_seed0/.hydra/config.yaml")
+    assert cell["training"] == training_settings(hydra_config) and "eval" not in cell["training"]
     again = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert again.returncode == 0 and "reused" in again.stdout
 

@@ -2,7 +2,10 @@
 
 A cell runs ``python recipes/bc_<policy>.py env=<task> seed=<seed> ...`` in its own run
 directory, with its log beside it. A cell with a ``results.json`` from the same command is
-reused; one stopped during training resumes from its ``checkpoint.pt``; the summary (JSON,
+reused; one stopped during training resumes from its ``checkpoint.pt``. A changed default
+leaves the command alone, so each run's settings are compared with those the command has now:
+a cell that acted otherwise is evaluated again from its checkpoint, one trained otherwise is
+trained again (its old run directory kept beside it as ``<name>.superseded``). The summary (JSON,
 markdown, figure) is rewritten after every cell, so a crash loses no finished cell. The
 summary keeps every cell's record, so a grid also resumes from it where the run directories
 are gone (a fresh clone with the committed ``docs/results/<name>.json``).
@@ -20,12 +23,14 @@ import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
 from rcp_modules.benchmarking import machine, markdown_table
 from rcp_modules.data.collect import EVAL_SEED_OFFSET
 from rcp_modules.train.evaluation import EVALUATION_SETTINGS, wilson_interval
+from rcp_modules.train.recipe import training_settings
 from rcp_modules.train.trainer import POLICIES
 
 TASKS = ("Lift", "Stack", "PickPlaceCan", "Square", "TwoArmLift")
@@ -35,6 +40,7 @@ LEGACY_EVALUATION = {"decay": 0.01, "replan_every": 8}
 """How cells acted before ``results.json`` recorded it (``"evaluation"``): the defaults of then."""
 RECORD_KEYS = (
     "evaluation",
+    "training",
     "success_rate",
     "n_episodes",
     "mean_episode_length",
@@ -118,6 +124,35 @@ def evaluation_for(overrides: Sequence[str] = ()) -> dict[str, Any]:
     chosen = OmegaConf.from_dotlist([o for o in overrides if o.startswith("eval.")])
     settings = OmegaConf.merge(defaults, chosen.get("eval", {}))
     return {name: settings[name] for name in EVALUATION_SETTINGS}
+
+
+def training_for(policy: str, overrides: Sequence[str] = ()) -> dict[str, Any]:
+    """What ``recipes/bc_<policy>.py`` run with ``overrides`` trains with, as the recipe records
+    it (:func:`~rcp_modules.train.recipe.training_settings`); ``hydra.*`` overrides are ignored."""
+    return _composed_training(policy, tuple(o for o in overrides if not o.startswith("hydra.")))
+
+
+@lru_cache(maxsize=256)
+def _composed_training(policy: str, overrides: tuple[str, ...]) -> dict[str, Any]:
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(str(RECIPE_CONFIG.parent), version_base=None):
+        return training_settings(compose(f"bc_{policy}", list(overrides)))
+
+
+def changed_settings(
+    recorded: dict[str, Any], current: dict[str, Any], prefix: str = ""
+) -> list[str]:
+    """The dotted keys whose values differ; a key one side lacks (added since, with a default
+    that keeps the old behaviour) is not compared."""
+    changed = []
+    for key in sorted(recorded.keys() & current.keys()):
+        old, new = recorded[key], current[key]
+        if isinstance(old, dict) and isinstance(new, dict):
+            changed += changed_settings(old, new, f"{prefix}{key}.")
+        elif old != new:
+            changed.append(f"{prefix}{key}")
+    return changed
 
 
 def recorded_evaluation(record: dict[str, Any]) -> dict[str, Any]:
@@ -211,8 +246,9 @@ class Grid:
     def command(self, cell: Cell) -> str:
         return "python " + shlex.join(self.argv(cell))
 
-    def finished(self, cell: Cell) -> dict[str, Any] | None:
-        """The cell's record if it ran to the end with this command; raises on another command."""
+    def existing(self, cell: Cell) -> dict[str, Any] | None:
+        """The record of the cell's finished run of this command, from its run directory or the
+        summary, however it was trained and evaluated; raises on a run of another command."""
         command = self.command(cell)
         results = self.root / self.run_dir(cell) / "results.json"
         marker = self.root / self.run_dir(cell) / "cell.json"
@@ -223,12 +259,36 @@ class Grid:
                 f"not\n  {command}\nchoose another output directory (--out) or remove that one"
             )
         if results.is_file() and run is not None:
-            record = self.record(cell)
+            return self.record(cell)
+        record = self.records.get(cell.name)
+        return record if record is not None and record["command"] == command else None
+
+    def training(self, cell: Cell) -> dict[str, Any]:
+        """What the cell's command trains with now."""
+        return training_for(cell.policy, self.argv(cell)[1:])
+
+    def changed_training(self, cell: Cell, record: dict[str, Any] | None) -> list[str]:
+        """The settings the cell's run (its run directory's config, else ``record``) was trained
+        with otherwise than its command would train now (dotted keys), or
+        ``["unrecorded settings"]`` for a record that does not say."""
+        config = self.root / self.run_dir(cell) / ".hydra" / "config.yaml"
+        if config.is_file():
+            from omegaconf import OmegaConf
+
+            trained = training_settings(OmegaConf.load(config))
+        elif record is not None and record.get("training") is not None:
+            trained = record["training"]
         else:
-            record = self.records.get(cell.name)
-            if record is not None and record["command"] != command:
-                record = None
-        if record is not None and recorded_evaluation(record) != self.evaluation:
+            return [] if record is None else ["unrecorded settings"]
+        return changed_settings(trained, self.training(cell))
+
+    def finished(self, cell: Cell) -> dict[str, Any] | None:
+        """The cell's record if it ran to the end with this command, trained and evaluated as
+        the command would now; raises on a run of another command."""
+        record = self.existing(cell)
+        if record is None or self.changed_training(cell, record):
+            return None
+        if recorded_evaluation(record) != self.evaluation:
             return None  # evaluated otherwise (an older default): run it again, from its checkpoint
         return record
 
@@ -237,6 +297,16 @@ class Grid:
         run = json.loads((self.root / self.run_dir(cell) / "cell.json").read_text())
         results = json.loads((self.root / self.run_dir(cell) / "results.json").read_text())
         return cell_record(cell, run, str(self.run_dir(cell)), results)
+
+    def set_aside(self, cell: Cell) -> Path:
+        """Move the cell's run directory to a free ``<name>.superseded[-N]`` beside it."""
+        run_dir = self.root / self.run_dir(cell)
+        kept, n = run_dir.with_name(f"{run_dir.name}.superseded"), 1
+        while kept.exists():
+            n += 1
+            kept = run_dir.with_name(f"{run_dir.name}.superseded-{n}")
+        run_dir.rename(kept)
+        return kept.relative_to(self.root)
 
     def run_cell(self, cell: Cell) -> dict[str, Any]:
         run_dir = self.root / self.run_dir(cell)
@@ -267,6 +337,17 @@ class Grid:
             record = self.finished(cell)
             verb = "reused"
             if record is None:
+                changed = self.changed_training(cell, self.existing(cell))
+                if changed:
+                    self.records.pop(cell.name, None)
+                    kept = (
+                        self.set_aside(cell) if (self.root / self.run_dir(cell)).exists() else None
+                    )
+                    log(
+                        f"[{index}/{len(grid)}] {cell.name}: trained otherwise than its command "
+                        f"trains now ({', '.join(changed)}): training it again"
+                        + (f" (its old run: {kept})" if kept else "")
+                    )
                 log(
                     f"[{index}/{len(grid)}] {cell.name}: running (log: {self.run_dir(cell)}/cell.log)"
                 )

@@ -43,6 +43,8 @@ from rcp_modules.train.trainer import (
 
 TRAIN_KEYS = {f for f in TrainConfig.__dataclass_fields__}
 EVAL_KEYS = {f for f in EvalConfig.__dataclass_fields__}
+NOT_TRAINING = ("resume", "eval", "progress", "logger", "data.cache_dir", "data.workers")
+"""Config entries that leave the trained weights alone: evaluation, logging, where files live."""
 
 
 def read_metrics(path: Path) -> dict[int, dict[str, float]]:
@@ -96,6 +98,18 @@ class MetricsLog:
             writer.writerow(["step", *names])
             for step in sorted(self.rows):
                 writer.writerow([step, *(self.rows[step].get(n, "") for n in names)])
+
+
+def training_settings(cfg: DictConfig) -> dict[str, Any]:
+    """What a run trains with: ``cfg`` as composed (unresolved) without :data:`NOT_TRAINING`."""
+    settings = OmegaConf.to_container(cfg, resolve=False)
+    for key in NOT_TRAINING:
+        *parents, leaf = key.split(".")
+        node = settings
+        for parent in parents:
+            node = node.get(parent, {})
+        node.pop(leaf, None)
+    return settings
 
 
 def demo_file(cfg: DictConfig) -> Path:
@@ -293,6 +307,7 @@ def run(
     """
     dist = distributed or Distributed()
     main = dist.is_main
+    training = training_settings(cfg)
     if cfg.data.path:
         cfg = configure_from_dataset(cfg, explicit)
     out_dir = Path(out_dir)
@@ -406,6 +421,7 @@ def run(
         "model": cfg.model.preset,
         "execution": eval_cfg.execution,
         "evaluation": evaluation_settings(eval_cfg),
+        "training": training,
         "backend": eval_cfg.backend,
         "quantize": eval_cfg.quantize,
         "world_size": dist.world_size,
