@@ -74,6 +74,7 @@ ROBOMIMIC_OBS = {
     "robot0_eef_quat": "robot0_eef_quat",
     "robot0_gripper_qpos": "robot0_gripper_qpos",
     "robot0_joint_pos": "robot0_joint_pos",
+    "robot0_joint_vel": "robot0_joint_vel",
 }
 
 
