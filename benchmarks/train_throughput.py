@@ -1,14 +1,16 @@
 """Training throughput on Lift: steps/s per preset, observation set and precision, with loss curves.
 
     python benchmarks/train_throughput.py [--steps 100] [--presets small base] [--obs state rgb]
-        [--trunks resnet18 conv] [--precisions fp32 bf16] [--out docs/results/train_throughput]
+        [--trunks resnet18 conv] [--keypoints none 32] [--precisions fp32 bf16]
+        [--out docs/results/train_throughput]
 
 Uses the recipe's defaults (batch 64, AdamW, segment/cascade draw with ratio 0.8, grad-norm
 clipping; for rgb the recipe's cameras, 84x84 with 76x76 crops) on scripted Lift demos (100
 state demos, or 20 with cameras, collected under ``outputs/demos`` when absent). Each
 (preset, obs) pair trains once per precision from the same seed and weights, so the loss
 curves compare bf16 autocast with fp32 on the same batches; camera settings run once per
-trunk (``--trunks``); ``--steps`` optimiser steps are
+trunk (``--trunks``) and camera tokens (``--keypoints``: ``none``, the trunk's feature map, or K
+spatial-softmax keypoints per camera); ``--steps`` optimiser steps are
 timed after 10 warm-up steps with ``Trainer.train_step``. Prints a markdown table and writes
 ``OUT.json`` (rates and per-step losses) and ``OUT.png`` (the curves).
 """
@@ -37,7 +39,7 @@ from rcp_modules.train.trainer import (
 )
 
 ROOT = Path(__file__).resolve().parents[1]
-PROPRIO = ["robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos"]
+PROPRIO = list(OmegaConf.load(ROOT / "recipes" / "config" / "env" / "Lift.yaml").proprio_keys)
 OBS = {
     "state": OmegaConf.load(ROOT / "recipes" / "config" / "obs" / "state.yaml"),
     "rgb": OmegaConf.load(ROOT / "recipes" / "config" / "obs" / "rgb.yaml"),
@@ -69,6 +71,13 @@ def main() -> None:
     parser.add_argument("--presets", nargs="+", default=["small", "base"])
     parser.add_argument("--obs", nargs="+", default=["state", "rgb"], choices=sorted(OBS))
     parser.add_argument("--trunks", nargs="+", default=["resnet18", "conv"], choices=CAMERA_TRUNKS)
+    parser.add_argument(
+        "--keypoints",
+        nargs="+",
+        default=["none"],
+        type=lambda v: None if v == "none" else int(v),
+        help="camera tokens: none (the feature map's positions) or K keypoints per camera",
+    )
     parser.add_argument("--precisions", nargs="+", default=list(PRECISIONS), choices=PRECISIONS)
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "train_throughput")
     args = parser.parse_args()
@@ -77,18 +86,28 @@ def main() -> None:
         f"{TrainConfig().batch_size}; {args.steps} timed steps after 10 warm-up"
     )
     print(header + "\n")
-    print("| preset | obs | trunk | precision | params | steps/s | samples/s | s per 1000 steps |")
-    print("|---|---|---|---|---|---|---|---|")
+    print(
+        "| preset | obs | trunk | camera tokens | precision | params | steps/s | samples/s "
+        "| s per 1000 steps |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
     rows = []
     for obs in args.obs:
         cfg = OBS[obs]
         state = PROPRIO + (["object-state"] if cfg.object_state else [])
         cameras = [camera_name(c) for c in cfg.cameras]
-        for name, trunk in [
-            (n, t) for n in args.presets for t in (args.trunks if cameras else ["-"])
-        ]:
-            crop = {"image_crop": cfg.crop, "camera_trunk": trunk} if cameras else {}
-            model = preset(name, **crop)
+        settings = [
+            (n, t, k)
+            for n in args.presets
+            for t in (args.trunks if cameras else ["-"])
+            for k in (args.keypoints if cameras else [None])
+        ]
+        for name, trunk, keypoints in settings:
+            tokens = (
+                "-" if not cameras else "map" if keypoints is None else f"{keypoints} keypoints"
+            )
+            camera = {"image_crop": cfg.crop, "camera_trunk": trunk, "camera_keypoints": keypoints}
+            model = preset(name, **(camera if cameras else {}))
             windows = load_windows(
                 demos(obs), model.horizon, "train", [*state, *cameras, ANCHOR_NAME]
             )
@@ -115,6 +134,7 @@ def main() -> None:
                         "preset": name,
                         "obs": obs,
                         "trunk": trunk,
+                        "camera_tokens": tokens,
                         "precision": precision,
                         "params": n_params,
                         "steps_per_s": rate,
@@ -122,7 +142,7 @@ def main() -> None:
                     }
                 )
                 print(
-                    f"| {name} | {obs} | {trunk} | {precision} | {n_params / 1e6:.1f} M | "
+                    f"| {name} | {obs} | {trunk} | {tokens} | {precision} | {n_params / 1e6:.1f} M | "
                     f"{rate:.2f} | {rate * config.batch_size:.0f} | {1000 / rate:.0f} |",
                     flush=True,
                 )
@@ -141,11 +161,12 @@ def save_curves(rows: list[dict], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    settings = sorted({(r["preset"], r["obs"], r["trunk"]) for r in rows})
+    setting_of = lambda r: (r["preset"], r["obs"], r["trunk"], r.get("camera_tokens", "-"))  # noqa: E731
+    settings = sorted({setting_of(r) for r in rows})
     fig, axes = plt.subplots(1, len(settings), figsize=(4 * len(settings), 3), squeeze=False)
     for ax, setting in zip(axes[0], settings, strict=True):
         for row in rows:
-            if (row["preset"], row["obs"], row["trunk"]) == setting:
+            if setting_of(row) == setting:
                 ax.plot(row["losses"], label=row["precision"], alpha=0.8)
         ax.set_title(", ".join(part for part in setting if part != "-"))
         ax.set_xlabel("step")

@@ -8,7 +8,13 @@ from torch import nn
 from rcp_modules.data.buffer import make_replay_buffer
 from rcp_modules.deploy.onnx_export import export_onnx, max_abs_error, random_observations
 from rcp_modules.deploy.onnx_policy import OnnxPolicy
-from rcp_modules.policy.encoders import CameraTokenizer, ImageCrop, centre_crop, random_crop
+from rcp_modules.policy.encoders import (
+    CameraTokenizer,
+    ImageCrop,
+    SpatialSoftmax,
+    centre_crop,
+    random_crop,
+)
 from rcp_modules.policy.presets import preset
 from rcp_modules.train.trainer import (
     PolicySpec,
@@ -111,6 +117,33 @@ def test_the_conv_trunk_is_a_small_groupnorm_cnn():
         preset("small", camera_trunk="conv", group_norm=True)
     with pytest.raises(ValueError, match=r"camera_trunk must be one of \['resnet18', 'conv'\]"):
         preset("small", camera_trunk="vit")
+
+
+def test_spatial_softmax_finds_the_peak_of_each_map():
+    keypoints = SpatialSoftmax(channels=2, keypoints=2, size=(5, 7))
+    with torch.no_grad():
+        keypoints.maps.weight.copy_(torch.eye(2).view(2, 2, 1, 1))
+        keypoints.maps.bias.zero_()
+    features = torch.zeros(1, 2, 5, 7)
+    features[0, 0, 0, 6] = features[0, 1, 4, 0] = 50.0  # top right; bottom left
+    torch.testing.assert_close(keypoints(features), torch.tensor([[[1.0, -1.0], [-1.0, 1.0]]]))
+    flat = keypoints(torch.zeros(3, 2, 5, 7))
+    torch.testing.assert_close(flat, torch.zeros(3, 2, 2))  # uniform maps: the image centre
+
+
+def test_keypoint_cameras_are_one_token_each_and_export(tmp_path):
+    tokenizer = CameraTokenizer((84, 84), 32, crop=76, trunk="conv", keypoints=16)
+    images = torch.randint(0, 256, (2, 3, 84, 84), dtype=torch.uint8)
+    assert tokenizer.num_tokens == 1 and tokenizer.eval()(images).shape == (2, 1, 32)
+    assert tokenizer.keypoints.grid.shape == (25, 2)  # over the trunk's 5 x 5 map
+    policy = camera_spec(image_crop=28, camera_trunk="conv", camera_keypoints=8).build()
+    assert policy.observation_encoder.num_tokens == 3  # robot0_eef_pos, the anchor, the camera
+    policy.eval()
+    runtime = OnnxPolicy(export_onnx(policy, tmp_path / "keypoints.onnx", depth=2))
+    observations = random_observations(policy, 3)
+    assert max(max_abs_error(policy, runtime.run, observations, 2, (1, 3)).values()) <= 1e-4
+    with pytest.raises(ValueError, match="camera_keypoints must be None"):
+        preset("small", camera_keypoints=0)
 
 
 def test_resnet18_weights_for_the_conv_trunk_are_refused(tmp_path):

@@ -69,6 +69,7 @@ class RecursiveCascadePolicy(nn.Module):
             group_norm=config.group_norm,
             image_crop=config.image_crop,
             camera_trunk=config.camera_trunk,
+            camera_keypoints=config.camera_keypoints,
         )
         self.action_normalizer = ZScore(action_dim)
         self.waypoint_encoder = WaypointEncoder(action_dim, d)

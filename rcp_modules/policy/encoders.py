@@ -3,7 +3,9 @@
 The observation encoder turns low-dimensional entries and camera images into one token sequence
 ``[B, T, D]``: one token per low-dimensional key (z-scored, projected, plus a key embedding),
 ``h*w`` spatial tokens per camera (the feature map of its trunk, ResNet-18 or a small CNN, with
-2D sinusoidal positions, plus a camera embedding), then self-attention over all of them.
+2D sinusoidal positions, plus a camera embedding) or, with ``camera_keypoints``, one token per
+camera of its spatial-softmax keypoints (robomimic's image encoder), then self-attention over
+all of them.
 """
 
 from __future__ import annotations
@@ -155,8 +157,30 @@ class ImageCrop(nn.Module):
         return random_crop(images, self.size) if self.training else centre_crop(images, self.size)
 
 
+class SpatialSoftmax(nn.Module):
+    """A feature map ``[B, C, h, w]`` to ``K`` expected image positions ``[B, K, 2]`` in [-1, 1]:
+    a 1x1 convolution to ``K`` maps, a softmax over each map's ``h*w`` positions (with a learned
+    temperature), and the mean ``(x, y)`` under it (robomimic's keypoints)."""
+
+    def __init__(self, channels: int, keypoints: int, size: tuple[int, int]) -> None:
+        super().__init__()
+        self.maps = nn.Conv2d(channels, keypoints, kernel_size=1)
+        self.log_temperature = nn.Parameter(torch.zeros(()))
+        ys, xs = torch.meshgrid(
+            torch.linspace(-1.0, 1.0, size[0]), torch.linspace(-1.0, 1.0, size[1]), indexing="ij"
+        )
+        grid = torch.stack([xs.flatten(), ys.flatten()], dim=-1)  # [h*w, 2]
+        self.register_buffer("grid", grid, persistent=False)
+
+    def forward(self, features: Tensor) -> Tensor:
+        logits = self.maps(features).flatten(2) / self.log_temperature.exp()  # [B, K, h*w]
+        return logits.softmax(dim=-1) @ self.grid  # [B, K, 2]
+
+
 class CameraTokenizer(nn.Module):
-    """A uint8 image ``[B, 3, H, W]`` to ``h*w`` spatial tokens ``[B, h*w, D]``.
+    """A uint8 image ``[B, 3, H, W]`` to camera tokens ``[B, T, D]``: the ``T = h*w`` positions
+    of the trunk's feature map, or with ``keypoints=K`` one token of ``K`` spatial-softmax
+    keypoints (:class:`SpatialSoftmax`).
 
     The image is cropped (:class:`ImageCrop`), scaled to ImageNet statistics and run through the
     trunk (:func:`camera_trunk`) in channels-last memory layout.
@@ -170,18 +194,25 @@ class CameraTokenizer(nn.Module):
         group_norm: bool = False,
         crop: int | None = None,
         trunk: str = "resnet18",
+        keypoints: int | None = None,
     ) -> None:
         super().__init__()
         self.image_size = tuple(image_size)
         self.crop = ImageCrop(self.image_size, crop)
         self.backbone, channels = camera_trunk(trunk, frozen_batchnorm, group_norm)
         self.backbone.to(memory_format=torch.channels_last)
-        self.proj = nn.Conv2d(channels, dim, kernel_size=1)
         with torch.no_grad():
             h, w = self.backbone.eval()(torch.zeros(1, 3, *self.crop.output_size)).shape[-2:]
         self.backbone.train()
         self.feature_size = (h, w)
-        self.register_buffer("positions", sinusoidal_positions_2d(h, w, dim), persistent=False)
+        if keypoints is None:
+            self.keypoints = None
+            self.proj = nn.Conv2d(channels, dim, kernel_size=1)
+            positions = sinusoidal_positions_2d(h, w, dim)
+            self.register_buffer("positions", positions, persistent=False)
+        else:
+            self.keypoints = SpatialSoftmax(channels, keypoints, (h, w))
+            self.proj = nn.Linear(2 * keypoints, dim)
         self.register_buffer(
             "pixel_mean", torch.tensor(IMAGENET_MEAN).view(3, 1, 1), persistent=False
         )
@@ -191,13 +222,16 @@ class CameraTokenizer(nn.Module):
 
     @property
     def num_tokens(self) -> int:
-        return self.feature_size[0] * self.feature_size[1]
+        return 1 if self.keypoints is not None else self.feature_size[0] * self.feature_size[1]
 
     def forward(self, image: Tensor) -> Tensor:
         x = (self.crop(image).float() / 255.0 - self.pixel_mean) / self.pixel_std  # [B, 3, h0, w0]
         x = x.contiguous(memory_format=torch.channels_last)
-        features = self.proj(self.backbone(x))  # [B, D, h, w]
-        return features.flatten(2).transpose(1, 2) + self.positions  # [B, h*w, D]
+        features = self.backbone(x)  # [B, C, h, w]
+        if self.keypoints is not None:
+            return self.proj(self.keypoints(features).flatten(1)).unsqueeze(1)  # [B, 1, D]
+        tokens = self.proj(features).flatten(2).transpose(1, 2)  # [B, h*w, D]
+        return tokens + self.positions
 
 
 class ObservationEncoder(nn.Module):
@@ -221,6 +255,7 @@ class ObservationEncoder(nn.Module):
         group_norm: bool = False,
         image_crop: int | None = None,
         camera_trunk: str = "resnet18",
+        camera_keypoints: int | None = None,
     ) -> None:
         super().__init__()
         if not state_shapes and not camera_shapes:
@@ -231,7 +266,9 @@ class ObservationEncoder(nn.Module):
         self.camera_shapes = {k: (int(v[0]), int(v[1])) for k, v in camera_shapes.items()}
         self.states = nn.ModuleList(StateTokenizer(f, dim) for f in self.state_shapes.values())
         self.cameras = nn.ModuleList(
-            CameraTokenizer(size, dim, frozen_batchnorm, group_norm, image_crop, camera_trunk)
+            CameraTokenizer(
+                size, dim, frozen_batchnorm, group_norm, image_crop, camera_trunk, camera_keypoints
+            )
             for size in self.camera_shapes.values()
         )
         self.source_embedding = nn.Parameter(torch.randn(len(self.in_keys), dim) * 0.02)

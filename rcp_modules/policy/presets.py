@@ -48,6 +48,7 @@ class RCPConfig:
         None  # random crops of this size in training, the centre one at inference
     )
     camera_trunk: str = "resnet18"  # resnet18 (the paper's) | conv (a CPU-sized CNN, GroupNorm)
+    camera_keypoints: int | None = None  # K: one token per camera of K spatial-softmax keypoints
 
     def __post_init__(self) -> None:
         check_fields(
@@ -79,6 +80,10 @@ class RCPConfig:
                     "False with frozen_batchnorm (choose one normalisation)",
                 ),
                 "image_crop": (self.image_crop is None or self.image_crop >= 1, "None or >= 1"),
+                "camera_keypoints": (
+                    self.camera_keypoints is None or self.camera_keypoints >= 1,
+                    "None (one token per feature-map position) or >= 1",
+                ),
                 "camera_trunk": (
                     self.camera_trunk in CAMERA_TRUNKS
                     and not (

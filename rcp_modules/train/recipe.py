@@ -247,6 +247,8 @@ def model_config(cfg: DictConfig) -> RCPConfig | ACTConfig:
         overrides.setdefault("image_crop", int(cfg.obs.crop))
     if cfg.obs.cameras and cfg.obs.get("trunk") is not None:
         overrides.setdefault("camera_trunk", str(cfg.obs.trunk))
+    if cfg.obs.cameras and cfg.obs.get("keypoints") is not None:
+        overrides.setdefault("camera_keypoints", int(cfg.obs.keypoints))
     return preset(cfg.model.preset, **overrides)
 
 
