@@ -13,6 +13,7 @@ are gone (a fresh clone with the committed ``docs/results/<name>.json``).
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import os
@@ -129,7 +130,8 @@ def evaluation_for(overrides: Sequence[str] = ()) -> dict[str, Any]:
 def training_for(policy: str, overrides: Sequence[str] = ()) -> dict[str, Any]:
     """What ``recipes/bc_<policy>.py`` run with ``overrides`` trains with, as the recipe records
     it (:func:`~rcp_modules.train.recipe.training_settings`); ``hydra.*`` overrides are ignored."""
-    return _composed_training(policy, tuple(o for o in overrides if not o.startswith("hydra.")))
+    chosen = tuple(o for o in overrides if not o.startswith("hydra."))
+    return copy.deepcopy(_composed_training(policy, chosen))
 
 
 @lru_cache(maxsize=256)
