@@ -1,6 +1,8 @@
-# obs=rgb's schedule on the 2-core CPU machine (the rest of train.* as in bc_rcp.yaml): a
-# conv-trunk step of batch 64 takes 0.82 s there; a run with 2000 steps and fast rendering took
-# 44 minutes end to end (demos 5, training 27, evaluation 12), so 2800 steps keep the worst case
-# (every evaluation episode to the horizon) inside the hour; docs/results.md "Images" has what it reaches
-steps: 2800
-warmup_steps: 140   # 5% of the schedule, as for state
+# obs=rgb's schedule on the 2-core CPU machine (the rest of train.* as in bc_rcp.yaml): with 32
+# keypoint tokens per camera a conv-trunk step of batch 64 takes 0.49 s there (0.87 s with the
+# map's tokens, docs/results/train_throughput_keypoints.json), and a tuning run of 4500 steps
+# trained in 2431 s and evaluated in 159 s (docs/results.md "Images"): with 5 minutes of demos
+# that is 48 minutes end to end, and a weak policy's evaluation (every episode to the horizon,
+# about 15 minutes) still ends inside the hour
+steps: 4500
+warmup_steps: 225   # 5% of the schedule, as for state
