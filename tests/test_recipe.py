@@ -513,7 +513,7 @@ def test_runs_that_need_the_same_demos_collect_them_once(tmp_path, monkeypatch):
     assert len(calls) == 1 and len(set(paths)) == 1 and paths[0].read_bytes() == b"demos"
 
 
-def test_the_camera_trunk_comes_from_the_obs_group():
+def test_the_camera_trunk_and_tokens_come_from_the_obs_group():
     from hydra import compose, initialize_config_dir
 
     from rcp_modules.train.recipe import model_config
@@ -523,11 +523,15 @@ def test_the_camera_trunk_comes_from_the_obs_group():
         rgb = compose("bc_rcp", ["obs=rgb"])
         paper = compose("bc_rcp", ["obs=rgb224"])
         chosen = compose("bc_rcp", ["obs=rgb", "+model.overrides.camera_trunk=resnet18"])
+        map_tokens = compose("bc_rcp", ["obs=rgb", "obs.keypoints=null"])
     assert (
         model_config(state).camera_trunk == "resnet18"
     )  # no camera: the field stays at its default
     assert model_config(rgb).camera_trunk == "conv" and model_config(rgb).image_crop == 76
+    assert model_config(rgb).camera_keypoints == 32 and model_config(state).camera_keypoints is None
+    assert model_config(map_tokens).camera_keypoints is None
     assert model_config(paper).camera_trunk == "resnet18"  # the paper's resolution and trunk
+    assert model_config(paper).camera_keypoints is None
     assert model_config(chosen).camera_trunk == "resnet18"
 
 
