@@ -13,7 +13,6 @@ are gone (a fresh clone with the committed ``docs/results/<name>.json``).
 
 from __future__ import annotations
 
-import copy
 import json
 import math
 import os
@@ -27,6 +26,8 @@ from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
+
+from omegaconf import DictConfig
 
 from rcp_modules.benchmarking import machine, markdown_table
 from rcp_modules.data.collect import EVAL_SEED_OFFSET
@@ -117,13 +118,10 @@ def write_atomic(path: Path, text: str) -> None:
 
 
 def evaluation_for(overrides: Sequence[str] = ()) -> dict[str, Any]:
-    """How a recipe run with ``overrides`` acts: ``recipes/config/bc_rcp.yaml``'s ``eval``
-    defaults (``bc_act`` keeps them) with the overrides' ``eval.*`` values."""
-    from omegaconf import OmegaConf
-
-    defaults = OmegaConf.load(RECIPE_CONFIG).eval
-    chosen = OmegaConf.from_dotlist([o for o in overrides if o.startswith("eval.")])
-    settings = OmegaConf.merge(defaults, chosen.get("eval", {}))
+    """How a recipe run with ``overrides`` acts: the composed ``eval`` config (``bc_act`` keeps
+    ``bc_rcp``'s) with the overrides' ``eval.*`` values."""
+    chosen = tuple(o for o in overrides if o.startswith("eval."))
+    settings = _composed("rcp", chosen).eval
     return {name: settings[name] for name in EVALUATION_SETTINGS}
 
 
@@ -131,15 +129,19 @@ def training_for(policy: str, overrides: Sequence[str] = ()) -> dict[str, Any]:
     """What ``recipes/bc_<policy>.py`` run with ``overrides`` trains with, as the recipe records
     it (:func:`~rcp_modules.train.recipe.training_settings`); ``hydra.*`` overrides are ignored."""
     chosen = tuple(o for o in overrides if not o.startswith("hydra."))
-    return copy.deepcopy(_composed_training(policy, chosen))
+    return training_settings(_composed(policy, chosen))
 
 
 @lru_cache(maxsize=256)
-def _composed_training(policy: str, overrides: tuple[str, ...]) -> dict[str, Any]:
+def _composed(policy: str, overrides: tuple[str, ...]) -> DictConfig:
+    """The recipe's config as hydra composes it for ``overrides`` (read-only: it is shared)."""
     from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
 
     with initialize_config_dir(str(RECIPE_CONFIG.parent), version_base=None):
-        return training_settings(compose(f"bc_{policy}", list(overrides)))
+        cfg = compose(f"bc_{policy}", list(overrides))
+    OmegaConf.set_readonly(cfg, True)
+    return cfg
 
 
 def changed_settings(
