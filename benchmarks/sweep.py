@@ -9,7 +9,9 @@ base, large; RCP), ``segment_ratio`` (train.segment_ratio 0.5, 0.8, 1.0; RCP). E
 success grid of the recipe's own commands (``benchmarks/success.py``) under
 ``outputs/<name>/<value>/``; the sweep writes docs/results/<name>.{json,md,png} after every
 cell, and a rerun resumes it. ``--eval-seeds report`` (default) evaluates on the seeds from
-1,000,000, ``tuning`` on those from 2,000,000.
+1,000,000, ``tuning`` on those from 2,000,000. A cell that trains and acts exactly as a finished
+cell of the report grid (``--reuse-from success``: ``outputs/success/``, the recipe's defaults,
+so the sweep's default value) is reused from it, not trained again.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from rcp_modules.data.collect import EVAL_SEED_OFFSET, TUNING_SEED_OFFSET
+from rcp_modules.train.grid import Grid
 from rcp_modules.train.sweep import SWEEPS, SweepRun
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -39,6 +42,13 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("outputs"))
     parser.add_argument("--docs", type=Path, default=ROOT / "docs" / "results")
     parser.add_argument("--threads", type=int, default=None, help="torch threads per cell")
+    parser.add_argument(
+        "--reuse-from",
+        metavar="NAME",
+        default="success",
+        help="reuse the finished cells of grid NAME (OUT/NAME/) that train and act as a sweep cell "
+        "would; 'none': train every cell",
+    )
     parser.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
     args = parser.parse_args()
     sweep = SWEEPS[args.sweep]
@@ -50,6 +60,15 @@ def main() -> None:
         sweep = replace(sweep, values=tuple(known[v] for v in args.values))
     suffix = "" if args.eval_seeds == "report" else f"_{args.eval_seeds}"
     name = args.name or f"sweep_{args.sweep}_{args.task}{suffix}"
+    reuse_from = None
+    if args.reuse_from != "none":
+        reuse_from = Grid(
+            ROOT,
+            args.out / args.reuse_from,
+            args.docs / f"{args.reuse_from}.json",
+            episodes=args.episodes,
+            seed_offset=SEED_OFFSETS[args.eval_seeds],
+        )
     run = SweepRun(
         sweep,
         name,
@@ -61,12 +80,14 @@ def main() -> None:
         seed_offset=SEED_OFFSETS[args.eval_seeds],
         overrides=args.overrides,
         threads=args.threads,
+        reuse_from=reuse_from,
     )
     todo = run.cells(args.seeds, args.policies)
     if args.dry_run:
         for value, cell in todo:
             grid = run.grids[value]
-            state = "finished" if grid.finished(cell) else "to run"
+            record = grid.finished(cell)
+            state = "to run" if record is None else f"finished: {record['run_dir']}"
             print(f"{sweep.override(value)} {cell.name} ({state}): {grid.command(cell)}")
         return
     summary = run.run(args.seeds, args.policies, log=lambda line: print(line, flush=True))

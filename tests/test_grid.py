@@ -293,3 +293,22 @@ def test_two_grid_processes_on_one_summary_keep_each_others_cells(tmp_path):
     act.run(cells(["Lift"], ["act"], [0]), log=lambda _: None)
     saved = json.loads((tmp_path / "docs" / "grid.json").read_text())
     assert sorted(c["name"] for c in saved["cells"]) == ["Lift_act_seed0", "Lift_rcp_seed0"]
+
+
+def test_a_run_from_before_the_training_record_gets_it_from_its_hydra_config(tmp_path):
+    """The summary keeps the settings of such a run, so a fresh clone (no run directories)
+    still reuses it instead of training it again as 'unrecorded settings'."""
+    lift = Cell("Lift", "rcp", 0)
+    grid = make_grid(tmp_path, FakeRecipe(tmp_path))
+    grid.run([lift], log=lambda _: None)
+    run_dir = tmp_path / grid.run_dir(lift)
+    results = json.loads((run_dir / "results.json").read_text())
+    del results["training"]
+    (run_dir / "results.json").write_text(json.dumps(results))
+    assert "training" not in grid.record(lift)
+    (run_dir / ".hydra").mkdir()
+    (run_dir / ".hydra" / "config.yaml").write_text("train:\n  steps: 7\n")
+    assert grid.record(lift)["training"] == {"train": {"steps": 7}}
+    grid.run([lift], log=lambda _: None)  # trained otherwise: it trains again
+    summary = json.loads((tmp_path / "docs" / "grid.json").read_text())
+    assert summary["cells"][0]["training"] == training_for("rcp", grid.argv(lift)[1:])

@@ -2,9 +2,11 @@
 
 import json
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 
+from rcp_modules.train.grid import Grid, cells
 from rcp_modules.train.sweep import SWEEPS, SweepRun
 from tests.test_grid import FakeRecipe
 
@@ -59,3 +61,56 @@ def test_policies_outside_a_sweep_are_refused(tmp_path):
     assert {cell.policy for _, cell in run.cells([0])} == {"rcp"}
     with pytest.raises(ValueError, match=r"runs \['rcp'\], not \['act'\]"):
         run.cells([0], ["act"])
+
+
+def test_the_default_value_reuses_the_report_grids_cells(tmp_path):
+    """``model.horizon=16`` trains and acts as the report grid's command: its cells are reused,
+    and only the other values train."""
+    report = Grid(
+        tmp_path,
+        Path("runs/success"),
+        tmp_path / "docs" / "success.json",
+        episodes=3,
+        runner=FakeRecipe(tmp_path),
+    )
+    report.run(cells(["Square"], ["rcp", "act"], [0]), log=lambda _: None)
+    runner, lines = FakeRecipe(tmp_path), []
+    sweep = replace(SWEEPS["horizon"], values=(16, 64))
+    run = SweepRun(
+        sweep,
+        "sweep_horizon",
+        "Square",
+        tmp_path,
+        "runs",
+        tmp_path / "docs",
+        3,
+        runner=runner,
+        reuse_from=report,
+    )
+    summary = run.run([0], log=lines.append)
+    assert [a[-1] for a in runner.calls] == ["model.horizon=64", "model.horizon=64"]
+    assert lines[0] == (
+        "[1/4] model.horizon=16 Square_rcp_seed0: 3/3 (100%), train 5 s, "
+        "reused from runs/success/Square_rcp_seed0"
+    )
+    rows = {(r["value"], r["policy"]): r for r in summary["rows"]}
+    assert rows[16, "rcp"]["successes"] == 3 and rows[16, "act"]["successes"] == 2
+    assert not (tmp_path / "runs" / "sweep_horizon" / "16").exists()
+    run.run([0], log=lambda _: None)
+    assert len(runner.calls) == 2  # a rerun reuses both values' cells
+
+    # A value that only adds a key (mask_padding, absent from the defaults) trains its own.
+    unmasked = SweepRun(
+        replace(sweep, values=(16,)),
+        "sweep_unmasked",
+        "Square",
+        tmp_path,
+        "runs",
+        tmp_path / "docs",
+        3,
+        runner=runner,
+        reuse_from=report,
+        overrides=["+model.overrides.mask_padding=false"],
+    )
+    unmasked.run([0], ["act"], log=lambda _: None)
+    assert runner.calls[-1][-1] == "+model.overrides.mask_padding=false" and len(runner.calls) == 3

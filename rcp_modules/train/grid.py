@@ -132,6 +132,18 @@ def training_for(policy: str, overrides: Sequence[str] = ()) -> dict[str, Any]:
     return training_settings(_composed(policy, chosen))
 
 
+def architecture_for(policy: str, overrides: Sequence[str] = ()) -> dict[str, Any]:
+    """:func:`training_for` with ``model`` as the architecture the recipe builds from it (the
+    preset and ``model.horizon`` resolved), so ``model.horizon=16`` equals the small preset's 16."""
+    from dataclasses import asdict
+
+    from rcp_modules.train.recipe import model_config
+
+    cfg = _composed(policy, tuple(o for o in overrides if not o.startswith("hydra.")))
+    architecture = model_config(cfg)
+    return {**training_settings(cfg), "model": {type(architecture).__name__: asdict(architecture)}}
+
+
 @lru_cache(maxsize=256)
 def _composed(policy: str, overrides: tuple[str, ...]) -> DictConfig:
     """The recipe's config as hydra composes it for ``overrides`` (read-only: it is shared)."""
@@ -207,6 +219,11 @@ class Grid:
     cell of the same name (``resume=``, part of the cell's command), so a grid of evaluation
     overrides (``eval.execution=receding``, ...) scores the same weights without training them
     again.
+
+    ``reuse_from`` (another grid): a cell with no run directory here takes that grid's finished
+    run of the same cell where that grid's command trains and acts exactly as this one's, on
+    the same evaluation seeds; so a sweep's default value (``model.horizon=16``, ...) reuses the
+    report grid's cells instead of training them again.
     """
 
     def __init__(
@@ -221,8 +238,9 @@ class Grid:
         title: str = "Success grid",
         threads: int | None = None,
         checkpoints_from: Path | str | None = None,
+        reuse_from: Grid | None = None,
     ) -> None:
-        self.threads = threads
+        self.threads, self.reuse_from = threads, reuse_from
         self.checkpoints_from = Path(checkpoints_from) if checkpoints_from is not None else None
         self.root, self.out_dir, self.summary_path = Path(root), Path(out_dir), Path(summary_path)
         self.episodes, self.seed_offset = episodes, seed_offset
@@ -290,16 +308,38 @@ class Grid:
         """The cell's record if it ran to the end with this command, trained and evaluated as
         the command would now; raises on a run of another command."""
         record = self.existing(cell)
-        if record is None or self.changed_training(cell, record):
+        if record is None:
+            return self.borrowed(cell)
+        if self.changed_training(cell, record):
             return None
         if recorded_evaluation(record) != self.evaluation:
             return None  # evaluated otherwise (an older default): run it again, from its checkpoint
         return record
 
+    def borrowed(self, cell: Cell) -> dict[str, Any] | None:
+        """``reuse_from``'s finished run of the cell, if its command trains and acts as this
+        grid's would, on the same seeds, and this grid has no run of its own."""
+        other = self.reuse_from
+        if other is None or (self.root / self.run_dir(cell)).exists():
+            return None
+        same_seeds = (other.episodes, other.seed_offset) == (self.episodes, self.seed_offset)
+        if not same_seeds or other.evaluation != self.evaluation:
+            return None
+        mine, theirs = (architecture_for(cell.policy, g.argv(cell)[1:]) for g in (self, other))
+        if mine != theirs:  # every key, not only the shared ones
+            return None
+        return other.finished(cell)
+
     def record(self, cell: Cell) -> dict[str, Any]:
         """The record of a cell that has just run."""
-        run = json.loads((self.root / self.run_dir(cell) / "cell.json").read_text())
-        results = json.loads((self.root / self.run_dir(cell) / "results.json").read_text())
+        run_dir = self.root / self.run_dir(cell)
+        run = json.loads((run_dir / "cell.json").read_text())
+        results = json.loads((run_dir / "results.json").read_text())
+        config = run_dir / ".hydra" / "config.yaml"
+        if "training" not in results and config.is_file():  # a run from before the field
+            from omegaconf import OmegaConf
+
+            results["training"] = training_settings(OmegaConf.load(config))
         return cell_record(cell, run, str(self.run_dir(cell)), results)
 
     def set_aside(self, cell: Cell) -> Path:
@@ -340,6 +380,10 @@ class Grid:
         for index, cell in enumerate(grid, 1):
             record = self.finished(cell)
             verb = "reused"
+            if record is not None and record.get("run_dir", str(self.run_dir(cell))) != str(
+                self.run_dir(cell)
+            ):
+                verb = f"reused from {record['run_dir']}"
             if record is None:
                 changed = self.changed_training(cell, self.existing(cell))
                 if changed:

@@ -3,7 +3,8 @@
 A sweep runs, for each value of its parameter, the cells ``task x policies x seeds`` of a
 :class:`~rcp_modules.train.grid.Grid` whose every command carries ``key=value``; each value keeps
 its own run directories and summary (``DOCS/NAME/VALUE.json``), so a sweep resumes as a grid
-does. After every cell the sweep's own summary (``DOCS/NAME.json``, ``.md``, ``.png``) is
+does. A value whose cells train and act as the report grid's (the recipe's default, e.g.
+``model.horizon=16``) reuses that grid's finished cells (``reuse_from``). After every cell the sweep's own summary (``DOCS/NAME.json``, ``.md``, ``.png``) is
 rewritten: per value and policy the mean success over seeds, each seed's, a pooled Wilson
 interval and the mean train time.
 """
@@ -64,6 +65,7 @@ class SweepRun:
         overrides: Sequence[str] = (),
         threads: int | None = None,
         runner: Callable[[list[str], Path, Path, int | None], int] = run_subprocess,
+        reuse_from: Grid | None = None,
     ) -> None:
         self.sweep, self.name, self.task = sweep, name, task
         self.summary_path = Path(docs_dir) / f"{name}.json"
@@ -78,6 +80,7 @@ class SweepRun:
                 runner=runner,
                 title=f"{task}, {sweep.override(value)}",
                 threads=threads,
+                reuse_from=reuse_from,
             )
             for value in sweep.values
         }
