@@ -19,7 +19,7 @@ import argparse
 from pathlib import Path
 
 from rcp_modules.data.collect import EVAL_SEED_OFFSET, TUNING_SEED_OFFSET
-from rcp_modules.train.grid import POLICIES, SEEDS, TASKS, Grid, cells
+from rcp_modules.train.grid import POLICIES, RCP_TARGETS, SEEDS, TASKS, Grid, cells
 
 ROOT = Path(__file__).resolve().parents[1]
 SEED_OFFSETS = {"report": EVAL_SEED_OFFSET, "tuning": TUNING_SEED_OFFSET}
@@ -52,6 +52,7 @@ def main() -> None:
     parser.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
     args = parser.parse_intermixed_args()  # overrides may come before or after the options
     name = args.name or ("success" if args.eval_seeds == "report" else "tuning")
+    report = name == "success" and args.eval_seeds == "report" and not args.overrides
     grid = Grid(
         ROOT,
         args.out / name,
@@ -62,6 +63,7 @@ def main() -> None:
         title=f"RCP vs ACT ({name})",
         threads=args.threads,
         checkpoints_from=args.out / args.checkpoints_from if args.checkpoints_from else None,
+        targets=RCP_TARGETS if report else None,
     )
     todo = cells(args.tasks, args.policies, args.seeds)
     if args.dry_run:

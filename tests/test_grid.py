@@ -13,9 +13,11 @@ from rcp_modules.train.grid import (
     Grid,
     cells,
     evaluation_for,
+    goal_checks,
     paired_differences,
     recorded_evaluation,
     summarize,
+    summary_markdown,
     training_for,
 )
 from rcp_modules.train.recipe import training_settings
@@ -312,3 +314,36 @@ def test_a_run_from_before_the_training_record_gets_it_from_its_hydra_config(tmp
     grid.run([lift], log=lambda _: None)  # trained otherwise: it trains again
     summary = json.loads((tmp_path / "docs" / "grid.json").read_text())
     assert summary["cells"][0]["training"] == training_for("rcp", grid.argv(lift)[1:])
+
+
+def test_goals_compare_rcp_with_its_targets_and_with_act_on_shared_seeds():
+    records = [
+        record("Stack", "rcp", 0, [True] * 49 + [False]),
+        record("Stack", "rcp", 1, [True] * 48 + [False] * 2),
+        record("Stack", "act", 0, [True] * 50),
+        record("Lift", "rcp", 0, [True] * 50),
+    ]
+    checks = {(g["task"], g["goal"]): g for g in goal_checks(records, {"Stack": 0.98, "Lift": 1.0})}
+    stack = checks["Stack", "RCP >= 98%"]
+    assert stack["seeds"] == [0, 1] and stack["measured"] == pytest.approx(0.97)
+    assert not stack["holds"] and not stack["complete"]
+    versus = checks["Stack", "RCP >= ACT"]  # seed 1 has no ACT cell: seed 0 only
+    assert versus["seeds"] == [0] and versus["target"] == 1.0 and not versus["holds"]
+    lift = checks["Lift", "RCP >= 100%"]
+    assert lift["holds"] and ("Lift", "RCP >= ACT") not in checks
+    full = [record("Lift", p, s, [True] * 50) for p in ("rcp", "act") for s in (0, 1, 2)]
+    assert all(g["holds"] and g["complete"] for g in goal_checks(full, {"Lift": 1.0}))
+
+    grid = summary_markdown(
+        {
+            "title": "t",
+            "machines": [],
+            "episodes_per_cell": 50,
+            "eval_seed_offset": 1,
+            "groups": summarize(records),
+            "paired": [],
+            "cells": [],
+            "goals": list(checks.values()),
+        }
+    )
+    assert "| Stack | RCP >= 98% | 97.0% | 98.0% | 0, 1 | no (so far) |" in grid

@@ -37,6 +37,8 @@ from rcp_modules.train.trainer import POLICIES
 
 TASKS = ("Lift", "Stack", "PickPlaceCan", "Square", "TwoArmLift")
 SEEDS = (0, 1, 2)
+RCP_TARGETS = {"Lift": 1.0, "Stack": 0.98, "PickPlaceCan": 0.98, "Square": 0.85, "TwoArmLift": 0.9}
+"""The report grid's goals for RCP's mean success over training seeds, beside RCP >= ACT."""
 RECIPE_CONFIG = Path(__file__).resolve().parents[2] / "recipes" / "config" / "bc_rcp.yaml"
 LEGACY_EVALUATION = {"decay": 0.01, "replan_every": 8}
 """How cells acted before ``results.json`` recorded it (``"evaluation"``): the defaults of then."""
@@ -224,6 +226,9 @@ class Grid:
     run of the same cell where that grid's command trains and acts exactly as this one's, on
     the same evaluation seeds; so a sweep's default value (``model.horizon=16``, ...) reuses the
     report grid's cells instead of training them again.
+
+    ``targets`` (task: RCP's least mean success, e.g. :data:`RCP_TARGETS`) adds the goals to the
+    summary: each target, and RCP's mean at least ACT's on the training seeds both have.
     """
 
     def __init__(
@@ -239,8 +244,9 @@ class Grid:
         threads: int | None = None,
         checkpoints_from: Path | str | None = None,
         reuse_from: Grid | None = None,
+        targets: dict[str, float] | None = None,
     ) -> None:
-        self.threads, self.reuse_from = threads, reuse_from
+        self.threads, self.reuse_from, self.targets = threads, reuse_from, targets
         self.checkpoints_from = Path(checkpoints_from) if checkpoints_from is not None else None
         self.root, self.out_dir, self.summary_path = Path(root), Path(out_dir), Path(summary_path)
         self.episodes, self.seed_offset = episodes, seed_offset
@@ -421,6 +427,7 @@ class Grid:
             "overrides": self.overrides,
             "groups": summarize(records),
             "paired": paired_differences(records),
+            **({"goals": goal_checks(records, self.targets)} if self.targets is not None else {}),
             "cells": records,
         }
 
@@ -509,6 +516,46 @@ def paired_differences(
     return out
 
 
+def goal_checks(
+    records: Sequence[dict[str, Any]],
+    targets: dict[str, float],
+    seeds: Sequence[int] = SEEDS,
+    policy: str = "rcp",
+    baseline: str = "act",
+) -> list[dict[str, Any]]:
+    """Per task: ``policy``'s mean success over its training seeds against ``targets[task]``, and
+    against ``baseline``'s mean on the training seeds both have; ``complete`` once ``seeds`` are in."""
+    rate = {(r["task"], r["policy"], r["seed"]): r["success_rate"] for r in records}
+    out = []
+    for task in sorted({r["task"] for r in records}, key=task_order):
+        mine = sorted(s for t, p, s in rate if t == task and p == policy)
+        both = [s for s in mine if (task, baseline, s) in rate]
+        checks = []
+        if mine and task in targets:
+            checks.append((f"{policy.upper()} >= {targets[task]:.0%}", mine, targets[task]))
+        if both:
+            mean = sum(rate[task, baseline, s] for s in both) / len(both)
+            checks.append((f"{policy.upper()} >= {baseline.upper()}", both, mean))
+        for goal, used, target in checks:
+            measured = sum(rate[task, policy, s] for s in used) / len(used)
+            out.append(
+                {
+                    "task": task,
+                    "goal": goal,
+                    "measured": measured,
+                    "target": target,
+                    "seeds": used,
+                    "holds": measured >= target - 1e-9,
+                    "complete": set(seeds) <= set(used),
+                }
+            )
+    return out
+
+
+def task_order(task: str) -> int:
+    return TASKS.index(task) if task in TASKS else len(TASKS)
+
+
 GROUP_COLUMNS = ["mean success", "per training seed", "pooled", "95% Wilson CI", "mean train s"]
 
 
@@ -553,6 +600,25 @@ def summary_markdown(summary: dict[str, Any]) -> str:
             for p in summary["paired"]
         ],
     )
+    goals = ""
+    if "goals" in summary:
+        rows = [
+            [
+                g["task"],
+                g["goal"],
+                f"{g['measured']:.1%}",
+                f"{g['target']:.1%}",
+                ", ".join(map(str, g["seeds"])),
+                ("yes" if g["holds"] else "no") + ("" if g["complete"] else " (so far)"),
+            ]
+            for g in summary["goals"]
+        ]
+        columns = ["task", "goal", "RCP mean", "target", "training seeds", "holds"]
+        goals = (
+            "Goals: RCP's mean success over the training seeds against its target, and against "
+            'ACT\'s mean on the same training seeds; "so far" until all of them are in.\n\n'
+            f"{markdown_table(columns, rows)}\n\n"
+        )
     commands = "\n".join(
         f"- `{r['command']}` (torch threads: {r.get('threads') or 'all'}; train "
         f"{r['train_wall_s']:.0f} s; {acting(recorded_evaluation(r))})"
@@ -569,6 +635,7 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         "Paired differences: the same evaluation seeds of the same training seed, one pair per "
         "episode; the interval is the normal approximation over the pairs.\n\n"
         f"{paired}\n\n"
+        f"{goals}"
         f"Commands:\n\n{commands}\n"
     )
 
@@ -583,7 +650,7 @@ def save_success_figure(summary: dict[str, Any], path: Path) -> None:
     groups = summary["groups"]
     if not groups:
         return
-    tasks = sorted({g["task"] for g in groups}, key=lambda t: TASKS.index(t) if t in TASKS else 99)
+    tasks = sorted({g["task"] for g in groups}, key=task_order)
     policies = [p for p in POLICIES if any(g["policy"] == p for g in groups)]
     width = 0.8 / len(policies)
     fig, ax = plt.subplots(figsize=(1.8 * len(tasks) + 2, 3.6))
