@@ -101,6 +101,9 @@ def main() -> None:
     for run, demos in zip(args.runs, data, strict=True):
         results = {backend: evaluate(run, backend, demos) for backend in backends}
         rows.append(row(results))
+        for backend in backends[1:]:
+            seeds = differing_seeds(results[backends[0]], results[backend])
+            print(f"{run}: {LABELS[backend]} vs {LABELS[backends[0]]} differ on seeds {seeds}")
     print(markdown_table(columns(backends), rows))
 
 

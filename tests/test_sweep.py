@@ -11,10 +11,11 @@ from rcp_modules.train.sweep import SWEEPS, SweepRun
 from tests.test_grid import FakeRecipe
 
 
-def make_sweep(tmp_path, runner, name="horizon", values=(16, 64)):
+def make_sweep(tmp_path, runner, name="horizon", values=(16, 64), run_name=None, **kwargs):
     sweep = replace(SWEEPS[name], values=values)
+    run_name = run_name or f"sweep_{name}"
     return SweepRun(
-        sweep, f"sweep_{name}", "Square", tmp_path, "runs", tmp_path / "docs", 3, runner=runner
+        sweep, run_name, "Square", tmp_path, "runs", tmp_path / "docs", 3, runner=runner, **kwargs
     )
 
 
@@ -75,18 +76,7 @@ def test_the_default_value_reuses_the_report_grids_cells(tmp_path):
     )
     report.run(cells(["Square"], ["rcp", "act"], [0]), log=lambda _: None)
     runner, lines = FakeRecipe(tmp_path), []
-    sweep = replace(SWEEPS["horizon"], values=(16, 64))
-    run = SweepRun(
-        sweep,
-        "sweep_horizon",
-        "Square",
-        tmp_path,
-        "runs",
-        tmp_path / "docs",
-        3,
-        runner=runner,
-        reuse_from=report,
-    )
+    run = make_sweep(tmp_path, runner, reuse_from=report)
     summary = run.run([0], log=lines.append)
     assert [a[-1] for a in runner.calls] == ["model.horizon=64", "model.horizon=64"]
     assert lines[0] == (
@@ -100,15 +90,11 @@ def test_the_default_value_reuses_the_report_grids_cells(tmp_path):
     assert len(runner.calls) == 2  # a rerun reuses both values' cells
 
     # A value that only adds a key (mask_padding, absent from the defaults) trains its own.
-    unmasked = SweepRun(
-        replace(sweep, values=(16,)),
-        "sweep_unmasked",
-        "Square",
+    unmasked = make_sweep(
         tmp_path,
-        "runs",
-        tmp_path / "docs",
-        3,
-        runner=runner,
+        runner,
+        values=(16,),
+        run_name="sweep_unmasked",
         reuse_from=report,
         overrides=["+model.overrides.mask_padding=false"],
     )

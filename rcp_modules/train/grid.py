@@ -130,8 +130,7 @@ def evaluation_for(overrides: Sequence[str] = ()) -> dict[str, Any]:
 def training_for(policy: str, overrides: Sequence[str] = ()) -> dict[str, Any]:
     """What ``recipes/bc_<policy>.py`` run with ``overrides`` trains with, as the recipe records
     it (:func:`~rcp_modules.train.recipe.training_settings`); ``hydra.*`` overrides are ignored."""
-    chosen = tuple(o for o in overrides if not o.startswith("hydra."))
-    return training_settings(_composed(policy, chosen))
+    return training_settings(_recipe_config(policy, overrides))
 
 
 def architecture_for(policy: str, overrides: Sequence[str] = ()) -> dict[str, Any]:
@@ -141,9 +140,14 @@ def architecture_for(policy: str, overrides: Sequence[str] = ()) -> dict[str, An
 
     from rcp_modules.train.recipe import model_config
 
-    cfg = _composed(policy, tuple(o for o in overrides if not o.startswith("hydra.")))
+    cfg = _recipe_config(policy, overrides)
     architecture = model_config(cfg)
     return {**training_settings(cfg), "model": {type(architecture).__name__: asdict(architecture)}}
+
+
+def _recipe_config(policy: str, overrides: Sequence[str]) -> DictConfig:
+    """:func:`_composed` for a command line's overrides, ``hydra.*`` left out."""
+    return _composed(policy, tuple(o for o in overrides if not o.startswith("hydra.")))
 
 
 @lru_cache(maxsize=256)
@@ -385,11 +389,12 @@ class Grid:
         """Every cell of ``grid``: reused or run, the summary rewritten after each one."""
         for index, cell in enumerate(grid, 1):
             record = self.finished(cell)
-            verb = "reused"
-            if record is not None and record.get("run_dir", str(self.run_dir(cell))) != str(
-                self.run_dir(cell)
-            ):
-                verb = f"reused from {record['run_dir']}"
+            source = record.get("run_dir") if record is not None else None
+            verb = (
+                f"reused from {source}"
+                if source not in (None, str(self.run_dir(cell)))
+                else "reused"
+            )
             if record is None:
                 changed = self.changed_training(cell, self.existing(cell))
                 if changed:
