@@ -483,6 +483,25 @@ def test_an_observation_set_brings_its_schedule_and_the_command_line_wins():
     assert chosen.train.steps == 7
 
 
+def test_a_task_brings_its_own_camera_schedule_and_the_command_line_wins():
+    from hydra import compose, initialize_config_dir
+
+    config = ROOT / "recipes" / "config"
+    rgb_schedule = OmegaConf.load(config / "train" / "rgb.yaml")
+    can_schedule = OmegaConf.load(config / "train" / "rgb" / "PickPlaceCan.yaml")
+    with initialize_config_dir(str(config), version_base=None):
+        can = compose("bc_rcp", ["env=PickPlaceCan", "obs=rgb"])
+        can_one_camera = compose("bc_rcp", ["env=PickPlaceCan", "obs=rgb_agentview"])
+        can_state = compose("bc_rcp", ["env=PickPlaceCan"])
+        lift = compose("bc_rcp", ["env=Lift", "obs=rgb"])
+        chosen = compose("bc_rcp", ["env=PickPlaceCan", "obs=rgb", "train.steps=7"])
+    assert can.train.steps == can_one_camera.train.steps == can_schedule.steps != rgb_schedule.steps
+    assert can.train.warmup_steps == can_schedule.warmup_steps
+    assert lift.train.steps == rgb_schedule.steps
+    assert can_state.train.steps != can_schedule.steps
+    assert chosen.train.steps == 7 and chosen.train.warmup_steps == can_schedule.warmup_steps
+
+
 def test_runs_that_need_the_same_demos_collect_them_once(tmp_path, monkeypatch):
     import threading
     import time

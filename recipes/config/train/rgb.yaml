@@ -4,5 +4,8 @@
 # trained in 2431 s and evaluated in 159 s (docs/results.md "Images"): with 5 minutes of demos
 # that is 48 minutes end to end, and a weak policy's evaluation (every episode to the horizon,
 # about 15 minutes) still ends inside the hour
+defaults:
+  - _self_
+  - optional rgb@_here_: ${env}  # train/rgb/<env>.yaml: a task's own camera schedule, if it has one
 steps: 4500
 warmup_steps: 225   # 5% of the schedule, as for state
