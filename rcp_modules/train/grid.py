@@ -667,9 +667,8 @@ def save_success_figure(summary: dict[str, Any], path: Path) -> None:
             x = i + (j - (len(policies) - 1) / 2) * width
             rate = g["successes"] / g["episodes"]
             ax.bar(x, rate, width * 0.9, color=f"C{j}", label=policy.upper() if i == 0 else None)
-            ax.errorbar(
-                x, rate, [[rate - g["ci95_low"]], [g["ci95_high"] - rate]], color="k", capsize=3
-            )
+            below, above = max(rate - g["ci95_low"], 0.0), max(g["ci95_high"] - rate, 0.0)
+            ax.errorbar(x, rate, [[below], [above]], color="k", capsize=3)  # rounding: 100/100
             ax.scatter([x] * len(g["per_seed"]), g["per_seed"], color="k", s=10, zorder=3)
     ax.set_xticks(range(len(tasks)), tasks)
     ax.set_ylim(0, 1.05)
