@@ -5,8 +5,8 @@ A sweep runs, for each value of its parameter, the cells ``task x policies x see
 its own run directories and summary (``DOCS/NAME/VALUE.json``), so a sweep resumes as a grid
 does. A value whose cells train and act as the report grid's (the recipe's default, e.g.
 ``model.horizon=16``) reuses that grid's finished cells (``reuse_from``). After every cell the
-sweep's own summary (``DOCS/NAME.json``, ``.md``, ``.png``) is rewritten: per value and policy the mean success over seeds, each seed's, a pooled Wilson
-interval and the mean train time.
+sweep's own summary (``DOCS/NAME.json``, ``.md``, ``.png``) is rewritten: per value and policy
+the mean success over seeds, each seed's, a pooled Wilson interval and the mean train time.
 """
 
 from __future__ import annotations
