@@ -349,14 +349,12 @@ def test_goals_compare_rcp_with_its_targets_and_with_act_on_shared_seeds():
     assert "| Stack | RCP >= 98% | 97.0% | 98.0% | 0, 1 | no (so far) |" in grid
 
 
-def test_the_figure_takes_a_perfect_pooled_rate_whose_interval_rounds_below_it(tmp_path):
-    from rcp_modules.train.evaluation import wilson_interval
+def test_the_figure_takes_a_record_whose_interval_rounds_below_its_rate(tmp_path):
     from rcp_modules.train.grid import save_success_figure
 
-    low, high = wilson_interval(100, 100)
-    assert high < 1.0  # float rounding: the bar's upper error would be negative
+    # success.json before wilson_interval kept the rate inside its interval (rounding at 100/100)
     group = {"task": "Lift", "policy": "act", "successes": 100, "episodes": 100}
-    group |= {"ci95_low": low, "ci95_high": high, "per_seed": [1.0, 1.0]}
+    group |= {"ci95_low": 0.963, "ci95_high": 0.9999999999999999, "per_seed": [1.0, 1.0]}
     summary = {"groups": [group], "title": "success", "episodes_per_cell": 50}
     save_success_figure(summary, tmp_path / "success.png")
     assert (tmp_path / "success.png").stat().st_size > 0

@@ -320,6 +320,15 @@ def test_wilson_interval_hand_values():
     assert wilson_interval(0, 10)[0] == 0.0 and wilson_interval(10, 10)[1] == 1.0
 
 
+@pytest.mark.parametrize("n", [10, 50, 100, 150, 1000])
+def test_wilson_interval_holds_the_rate_at_both_ends(n):
+    assert wilson_interval(n, n)[1] == 1.0  # 100/100 rounds to 0.9999999999999999 unclamped
+    assert wilson_interval(0, n)[0] == 0.0
+    for successes in range(0, n + 1, max(1, n // 10)):
+        low, high = wilson_interval(successes, n)
+        assert low <= successes / n <= high
+
+
 @pytest.mark.parametrize(
     ("make", "match"),
     [
