@@ -44,8 +44,20 @@ def machine() -> str:
         )
         present = next((set(line.split()) for line in lines if line.startswith("flags")), set())
         flags = [flag for flag in ISA_FLAGS if flag in present]
+        family, model = (_cpuinfo_field(lines, key) for key in ("cpu family", "model"))
+        if family and model:  # a VM may name only the vendor: "AMD EPYC" spans generations
+            name = f"{name} (family {family} model {model})"
     described = f"{name}, {os.cpu_count()} logical cores, {platform.system()} {platform.machine()}"
     return f"{described} ({' '.join(flags)})" if flags else described
+
+
+def _cpuinfo_field(lines: list[str], key: str) -> str | None:
+    """The first ``/proc/cpuinfo`` value of ``key`` (the exact field name), or None."""
+    for line in lines:
+        field, _, value = line.partition(":")
+        if field.strip() == key:
+            return value.strip()
+    return None
 
 
 ROUNDS, PAUSE_S = 4, 0.5

@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from rcp_modules.benchmarking import count_flops, interleaved_median_ms, machine
+from rcp_modules.benchmarking import _cpuinfo_field, count_flops, interleaved_median_ms, machine
 from rcp_modules.deploy.onnx_export import export_onnx
 from rcp_modules.deploy.onnx_policy import OnnxPolicy
 from rcp_modules.deploy.profiling import onnx_op_profile, optimized_node_counts, random_feed
@@ -40,6 +40,13 @@ def test_onnx_profile_shares_sum_to_one(tmp_path):
     assert sum(share for _, _, share in rows) == pytest.approx(1.0)
     assert list(tmp_path.iterdir()) == [path]  # the profiler's file is cleaned up
     assert "cores" in machine()
+
+
+def test_cpuinfo_fields_match_whole_names():
+    lines = ["model name\t: AMD EPYC", "cpu family\t: 25", "model\t\t: 1", "flags\t: avx2"]
+    assert _cpuinfo_field(lines, "model") == "1"  # not "model name"
+    assert _cpuinfo_field(lines, "cpu family") == "25"
+    assert _cpuinfo_field(lines, "stepping") is None
 
 
 def test_exported_projections_are_gemms(tmp_path):
