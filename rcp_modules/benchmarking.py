@@ -38,11 +38,8 @@ def machine() -> str:
     flags: list[str] = []
     with contextlib.suppress(OSError):
         lines = Path("/proc/cpuinfo").read_text().splitlines()
-        name = next(
-            (line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")),
-            name,
-        )
-        present = next((set(line.split()) for line in lines if line.startswith("flags")), set())
+        name = _cpuinfo_field(lines, "model name") or name
+        present = set((_cpuinfo_field(lines, "flags") or "").split())
         flags = [flag for flag in ISA_FLAGS if flag in present]
         family, model = (_cpuinfo_field(lines, key) for key in ("cpu family", "model"))
         if family and model:  # a VM may name only the vendor: "AMD EPYC" spans generations
