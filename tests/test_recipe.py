@@ -511,6 +511,27 @@ def test_a_task_brings_its_own_camera_schedule_and_the_command_line_wins():
     assert chosen.train.steps == 7 and chosen.train.warmup_steps == can_schedule.warmup_steps
 
 
+def test_a_task_brings_its_own_state_schedule_for_both_policies():
+    from hydra import compose, initialize_config_dir
+
+    config = ROOT / "recipes" / "config"
+    square_schedule = OmegaConf.load(config / "train" / "state" / "Square.yaml")
+    rgb_schedule = OmegaConf.load(config / "train" / "rgb.yaml")
+    with initialize_config_dir(str(config), version_base=None):
+        square, square_act = compose("bc_rcp", ["env=Square"]), compose("bc_act", ["env=Square"])
+        lift, lift_act = compose("bc_rcp", ["env=Lift"]), compose("bc_act", ["env=Lift"])
+        square_rgb = compose("bc_rcp", ["env=Square", "obs=rgb"])
+        chosen = compose("bc_act", ["env=Square", "train.steps=7"])
+    assert square.train.steps == square_act.train.steps == square_schedule.steps
+    assert (
+        square.train.warmup_steps == square_act.train.warmup_steps == square_schedule.warmup_steps
+    )
+    assert lift.train.steps == lift_act.train.steps != square_schedule.steps
+    assert square.train.lr == lift.train.lr  # the rest of train.* is bc_rcp.yaml's
+    assert square_rgb.train.steps == rgb_schedule.steps  # cameras keep their own schedule
+    assert chosen.train.steps == 7
+
+
 def test_runs_that_need_the_same_demos_collect_them_once(tmp_path, monkeypatch):
     import threading
     import time

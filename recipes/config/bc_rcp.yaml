@@ -1,7 +1,8 @@
 # python recipes/bc_rcp.py env=Lift  (groups: env=Lift|Stack|PickPlaceCan|Square|TwoArmLift, model=small|base|large,
 #                                     obs=state|rgb|rgb_agentview|rgb224, logger=csv|wandb,
 #                                     train=rgb|rgb_agentview: picked by obs unless given,
-#                                     train/rgb/<env>.yaml: a task's camera schedule)
+#                                     train/rgb/<env>.yaml: a task's camera schedule,
+#                                     train/state/<env>.yaml: a task's state schedule)
 defaults:
   - env: Lift
   - model: small
@@ -21,7 +22,7 @@ data:
   workers: null       # processes for demo collection; null: 2 with cameras, 1 without
   seed: 0             # demo seeds start here; evaluation seeds never reach them
 
-train:               # state's schedule; train/<obs>.yaml changes it for obs=<obs>
+train:               # state's schedule; train/<obs>.yaml changes it for obs=<obs>, train/state/<env>.yaml for a task
   steps: 3000         # paper: 20,000 epochs on a GPU; this default fits the 20-minute CPU budget
   batch_size: 64      # paper: 64
   lr: 3.0e-4          # paper: 1e-4 (for 20,000 epochs); the short CPU schedule needs a larger step
