@@ -342,11 +342,12 @@ def test_goals_compare_rcp_with_its_targets_and_with_act_on_shared_seeds():
             "eval_seed_offset": 1,
             "groups": summarize(records),
             "paired": [],
-            "cells": [],
+            "cells": records[1:3],
             "goals": list(checks.values()),
         }
     )
     assert "| Stack | RCP >= 98% | 97.0% | 98.0% | 0, 1 | no (so far) |" in grid
+    assert "failed: 1000048, 1000049;" in grid and "failed: none;" in grid
 
 
 def test_the_figure_takes_a_record_whose_interval_rounds_below_its_rate(tmp_path):

@@ -576,6 +576,11 @@ def group_cells(group: dict[str, Any]) -> list[str]:
     ]
 
 
+def failed_seeds(record: dict[str, Any]) -> list[int]:
+    """The evaluation seeds a cell failed, in order."""
+    return [s for s, ok in zip(record["eval_seeds"], record["success"], strict=True) if not ok]
+
+
 def summary_markdown(summary: dict[str, Any]) -> str:
     """The grid as markdown: success per task and policy, paired differences, every command."""
     table = markdown_table(
@@ -626,7 +631,8 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         )
     commands = "\n".join(
         f"- `{r['command']}` (torch threads: {r.get('threads') or 'all'}; train "
-        f"{r['train_wall_s']:.0f} s; {acting(recorded_evaluation(r))})"
+        f"{r['train_wall_s']:.0f} s; failed: {', '.join(map(str, failed_seeds(r))) or 'none'}; "
+        f"{acting(recorded_evaluation(r))})"
         for r in summary["cells"]
     )
     machines = "; ".join(summary["machines"]) or "none yet"
