@@ -13,7 +13,7 @@ state and the anchor), ``rgb`` (agentview and robot0_eye_in_hand at 84x84, centr
 proprioception) and ``rgb224`` (agentview at 224x224, centre crop 200, plus proprioception).
 
 - RCP base (k=4), L=1/2/3 for H=4/16/64: eager; onnxruntime on its export; for ``state``,
-  onnxruntime on its int8 quantization (``rcp_modules.deploy.quantize``).
+  onnxruntime on its int8 quantizations, per tensor and per channel (``rcp_modules.deploy.quantize``).
 - TorchRL ``ACTModel`` at the paper's ACT size (hidden 512, 8 heads, 4 encoder / 7 decoder
   layers, FFN 3200), chunk H, at inference (latent at the prior mean, no CVAE encoder): eager
   and onnxruntime (``rcp_modules.deploy.act_export``). It takes one flat vector: with cameras,
@@ -25,7 +25,7 @@ proprioception) and ``rgb224`` (agentview at 224x224, centre crop 200, plus prop
   ``Diffusion (10 DDIM steps)``: a deterministic DDIM chain over 10 of the same 100 timesteps
   with the same network (TorchRL's actor has no such sampler; eager is the same chain module).
   Noise is drawn per call, as the actor draws it.
-- Batched chunks: RCP (fp32, int8) and ACT in onnxruntime, state, H=16, batches of 1, 8 and 64
+- Batched chunks: RCP (fp32, int8 per tensor and per channel) and ACT in onnxruntime, state, H=16, batches of 1, 8 and 64
   (one observation per parallel env), chunks per second, in a run of their own.
 """
 
@@ -56,7 +56,7 @@ from rcp_modules.deploy.diffusion_export import DenoisingChain
 from rcp_modules.deploy.onnx_export import export_graph, export_onnx, random_observations
 from rcp_modules.deploy.onnx_policy import OnnxPolicy
 from rcp_modules.deploy.profiling import onnx_op_profile
-from rcp_modules.deploy.quantize import quantize_int8
+from rcp_modules.deploy.quantize import INT8, INT8_PER_CHANNEL, QUANTIZATION_ARGS, quantize_int8
 from rcp_modules.keys import camera_key, observation_key
 from rcp_modules.policy.cascade import RecursiveCascadePolicy
 from rcp_modules.policy.encoders import camera_trunk, centre_crop, trunk_channels
@@ -69,6 +69,7 @@ OBS_SETS = ("state", "rgb", "rgb224")
 BATCHES = (1, 8, 64)
 DIFFUSION_100, DIFFUSION_10 = "Diffusion (100 steps)", "Diffusion (10 DDIM steps)"
 EAGER, ORT, ORT_INT8 = "torch eager", "onnxruntime", "onnxruntime int8"
+ORT_INT8_CHANNEL = "onnxruntime int8 per channel"
 FLOPS_NOTE = (
     "GFLOP/s counts matrix products, attention and convolutions as `torch.utils.flop_counter` "
     "does (direct-convolution FLOPs): onnxruntime's convolution kernels do fewer operations, so "
@@ -217,9 +218,10 @@ def build(horizon: int, obs: str, out_dir: Path) -> tuple[dict[str, Runner], dic
     add("RCP base", EAGER, lambda: policy(*inputs), **fact)
     add("RCP base", ORT, ort_runner(OnnxPolicy(path), arrays), **fact, onnx=str(path))
     if obs == "state":
-        int8 = Path(f"{stem}_rcp_int8.onnx")
-        quantize_int8(path, int8)
-        add("RCP base", ORT_INT8, ort_runner(OnnxPolicy(int8), arrays), **fact, onnx=str(int8))
+        for runtime, name in ((ORT_INT8, INT8), (ORT_INT8_CHANNEL, INT8_PER_CHANNEL)):
+            int8 = Path(f"{stem}_rcp_{name}.onnx")
+            quantize_int8(path, int8, **QUANTIZATION_ARGS[name], name=name)
+            add("RCP base", runtime, ort_runner(OnnxPolicy(int8), arrays), **fact, onnx=str(int8))
 
     raw, names, obs_dim = flat_inputs(obs)
     raw_arrays = [x.numpy() for x in raw]
@@ -253,9 +255,10 @@ def build(horizon: int, obs: str, out_dir: Path) -> tuple[dict[str, Runner], dic
 
 
 def batched_runners(out_dir: Path) -> dict[str, Runner]:
-    """RCP (fp32, int8) and ACT in onnxruntime at every batch size, state, H=16: ``model | batch``."""
+    """RCP (fp32, both int8) and ACT in onnxruntime at every batch size, state, H=16: ``model | batch``."""
     rcp = OnnxPolicy(out_dir / "latency_state_h16_rcp.onnx")
-    rcp_int8 = OnnxPolicy(out_dir / "latency_state_h16_rcp_int8.onnx")
+    rcp_int8 = OnnxPolicy(out_dir / f"latency_state_h16_rcp_{INT8}.onnx")
+    rcp_channel = OnnxPolicy(out_dir / f"latency_state_h16_rcp_{INT8_PER_CHANNEL}.onnx")
     act = OnnxPolicy(out_dir / "latency_state_h16_act.onnx")
     policy = rcp_policy(2, "state")
     runners = {}
@@ -264,6 +267,7 @@ def batched_runners(out_dir: Path) -> dict[str, Runner]:
         act_arrays = [x.numpy() for x in flat_inputs("state", batch)[0]]
         runners[f"RCP base | {ORT} | {batch}"] = ort_runner(rcp, arrays)
         runners[f"RCP base | {ORT_INT8} | {batch}"] = ort_runner(rcp_int8, arrays)
+        runners[f"RCP base | {ORT_INT8_CHANNEL} | {batch}"] = ort_runner(rcp_channel, arrays)
         runners[f"ACT | {ORT} | {batch}"] = ort_runner(act, act_arrays)
     return runners
 
@@ -292,6 +296,12 @@ def goals(rows: dict, peak: float) -> list[tuple[str, float, bool]]:
         gain = rcp("state", 16) / int8
         out.append(("RCP int8 >= 1.5x faster than fp32 at H=16 (state)", gain, gain >= 1.5))
         out.append(("RCP int8 state H=16 <= 3 ms", int8, int8 <= 3))
+        channel = rcp("state", 16, ORT_INT8_CHANNEL)
+        gain = rcp("state", 16) / channel
+        out.append(
+            ("RCP int8 per channel >= 1.5x faster than fp32 at H=16 (state)", gain, gain >= 1.5)
+        )
+        out.append(("RCP int8 per channel state H=16 <= 3 ms", channel, channel <= 3))
         out.append(("RCP state H=16 <= 3 ms", rcp("state", 16), rcp("state", 16) <= 3))
     if rcp("state", 64) is not None:
         out.append(("RCP state H=64 <= 10 ms", rcp("state", 64), rcp("state", 64) <= 10))
@@ -448,11 +458,12 @@ def main() -> None:
     runners, facts = {}, {}
     for obs in OBS_SETS:
         for horizon in horizons:
+            print(f"exporting the models for {obs}, H={horizon}", flush=True)
             r, f = build(horizon, obs, args.onnx_dir)
             runners.update(r)
             facts.update(f)
     peak = sgemm_peak_gflops()
-    timed = interleaved_median_ms(runners, calls=calls, warmup=warmup)
+    timed = interleaved_median_ms(runners, calls=calls, warmup=warmup, progress=True)
     rows = {}
     for key, t in timed.items():
         h = int(key.split(" | ")[-1])
@@ -462,7 +473,9 @@ def main() -> None:
         if "flops" in row:
             row["gflops"] = row["flops"] / (t["median_ms"] * 1e-3) / 1e9
         rows[key] = row
-    batched = interleaved_median_ms(batched_runners(args.onnx_dir), calls=batch_calls, warmup=3)
+    batched = interleaved_median_ms(
+        batched_runners(args.onnx_dir), calls=batch_calls, warmup=3, progress=True
+    )
     for key, t in batched.items():
         t["chunks_per_s"] = int(key.split(" | ")[-1]) * 1e3 / t["median_ms"]
     results = {

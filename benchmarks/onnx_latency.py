@@ -35,7 +35,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", nargs="*", help="preset/obs/depth entries, e.g. base/state/2")
     parser.add_argument("--out-dir", type=Path, default=ROOT / "outputs" / "onnx")
-    parser.add_argument("--quantize", choices=["int8"], help="also time the int8 graph")
+    parser.add_argument(
+        "--quantize", choices=["int8", "int8_channel"], help="also time the int8 graph"
+    )
     args = parser.parse_args()
     configs = CONFIGS
     if args.only:

@@ -23,7 +23,7 @@ from pathlib import Path
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "recipes" / "config"
 TOLERANCE = 1e-4
 N_OBSERVATIONS = 100
-QUANTIZATIONS = ("int8",)  # rcp_modules.deploy.quantize.QUANTIZATIONS, without importing torch
+QUANTIZATIONS = ("int8", "int8_channel")  # rcp_modules.deploy.quantize.QUANTIZATIONS, without torch
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -52,7 +52,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument("--timing-calls", type=int, default=200, help="timed calls per runtime")
     parser.add_argument(
-        "--quantize", choices=QUANTIZATIONS, help="also write <out>_int8.onnx (dynamic int8)"
+        "--quantize",
+        choices=QUANTIZATIONS,
+        help="also write <out>_<quantization>.onnx (dynamic int8; int8_channel: per-channel scales)",
     )
     return parser.parse_args(argv)
 
@@ -108,23 +110,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.verify:
         generator = torch.Generator().manual_seed(0)
         observations = {"random": random_observations(policy, N_OBSERVATIONS, generator)}
-        data = args.data
-        if data is None and args.checkpoint:
-            from rcp_modules.train.recipe import demo_file
+        if args.data is not None or args.checkpoint:
+            from rcp_modules.train.recipe import dataset_observations
 
-            data = demo_file(cfg)
-        if data is not None:
-            from rcp_modules.data.buffer import load_observations
-            from rcp_modules.keys import ANCHOR_NAME
-            from rcp_modules.train.recipe import observation_names
-
-            if not Path(data).is_file():
-                raise FileNotFoundError(f"{data}: no dataset for --verify (pass --data PATH)")
-            state, cameras = observation_names(cfg)
-            steps = load_observations(
-                data, [*state, *cameras, ANCHOR_NAME], N_OBSERVATIONS, None, cfg.env.action_space
+            observations["dataset"] = dataset_observations(
+                cfg, policy.in_keys, N_OBSERVATIONS, args.data
             )
-            observations["dataset"] = [steps.get(key) for key in policy.in_keys]
         else:
             print("--verify: untrained export without --data, random observations only")
 

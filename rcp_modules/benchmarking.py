@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 LIFT_STATE = {
     "robot0_eef_pos": 3,
@@ -71,12 +72,14 @@ def interleaved_median_ms(
     warmup: int = 20,
     rounds: int = ROUNDS,
     pause_s: float = PAUSE_S,
+    progress: bool = False,
 ) -> dict[str, dict[str, float]]:
     """Median milliseconds per call of each runner, timed in alternating blocks.
 
     Each of ``rounds`` rounds runs every runner once: a pause (so that the previous runner's
     idle worker threads stop spinning), ``warmup`` untimed calls, then ``calls / rounds`` timed
     ones. A machine that drifts slows every runner alike. Runs under ``torch.inference_mode``.
+    ``progress`` shows a bar over the blocks (rounds x runners).
     """
     if calls < 1 or warmup < 0 or rounds < 1:
         raise ValueError(
@@ -84,9 +87,11 @@ def interleaved_median_ms(
         )
     per_round = -(-calls // rounds)
     times: dict[str, list[float]] = {name: [] for name in runners}
-    with torch.inference_mode():
+    bar = tqdm(total=rounds * len(runners), desc="timing", unit="block", disable=not progress)
+    with torch.inference_mode(), bar:
         for _ in range(rounds):
             for name, run in runners.items():
+                bar.set_postfix_str(name, refresh=False)
                 time.sleep(pause_s)
                 for _ in range(warmup):
                     run()
@@ -94,6 +99,7 @@ def interleaved_median_ms(
                     start = time.perf_counter()
                     run()
                     times[name].append(time.perf_counter() - start)
+                bar.update()
     return {
         name: {
             "median_ms": float(np.median(t) * 1e3),

@@ -68,3 +68,15 @@ def write(path, episodes, valid_fraction=0.25):
         for ep in episodes:
             writer.add(ep)
     return path
+
+
+def load_to_onnx_cli():
+    """``export/to_onnx.py`` as a module (it is a script, not part of the package)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "export" / "to_onnx.py"
+    spec = importlib.util.spec_from_file_location("to_onnx", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

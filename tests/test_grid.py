@@ -297,6 +297,22 @@ def test_two_grid_processes_on_one_summary_keep_each_others_cells(tmp_path):
     assert sorted(c["name"] for c in saved["cells"]) == ["Lift_act_seed0", "Lift_rcp_seed0"]
 
 
+def test_a_cell_run_again_by_one_grid_process_is_not_overwritten_by_the_other(tmp_path):
+    """Both processes loaded the summary's stale record of the cell; the one that ran it again
+    wins, though the other writes the summary after it."""
+    stale = {**record("Lift", "rcp", 0, [False] * 3), "command": "python an older command"}
+    summary = tmp_path / "docs" / "grid.json"
+    summary.parent.mkdir(parents=True, exist_ok=True)
+    summary.write_text(json.dumps({"cells": [stale]}))
+    rcp = make_grid(tmp_path, FakeRecipe(tmp_path))
+    act = make_grid(tmp_path, FakeRecipe(tmp_path))
+    rcp.run(cells(["Lift"], ["rcp"], [0]), log=lambda _: None)
+    act.run(cells(["Lift"], ["act"], [0]), log=lambda _: None)
+    saved = {c["name"]: c for c in json.loads(summary.read_text())["cells"]}
+    assert saved["Lift_rcp_seed0"]["command"] == rcp.command(Cell("Lift", "rcp", 0))
+    assert saved["Lift_act_seed0"]["command"] == act.command(Cell("Lift", "act", 0))
+
+
 def test_a_run_from_before_the_training_record_gets_it_from_its_hydra_config(tmp_path):
     """The summary keeps the settings of such a run, so a fresh clone (no run directories)
     still reuses it instead of training it again as 'unrecorded settings'."""

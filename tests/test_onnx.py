@@ -1,6 +1,5 @@
 """ONNX export: parity with PyTorch at every depth, the onnxruntime actor, the export CLI."""
 
-import importlib.util
 import json
 import re
 from pathlib import Path
@@ -24,9 +23,8 @@ from rcp_modules.keys import ACTION, ACTION_CHUNK, ANCHOR_NAME, flat_name
 from rcp_modules.policy.presets import preset
 from rcp_modules.train.checkpoint import save_checkpoint
 from rcp_modules.train.trainer import PolicySpec, fit_normalization
-from tests.helpers import observation_batch, tiny_policy
+from tests.helpers import load_to_onnx_cli, observation_batch, tiny_policy
 
-ROOT = Path(__file__).resolve().parents[1]
 STATE = ["robot0_eef_pos", "robot0_gripper_qpos", "object-state"]
 CAMERA = "agentview_image"
 TOLERANCE = 1e-4
@@ -202,20 +200,13 @@ def test_onnx_actor_drives_the_env_like_the_torch_actor(execution, tmp_path):
     torch.testing.assert_close(actions["onnx"], actions["torch"], atol=1e-4, rtol=0)
 
 
-def load_cli():
-    spec = importlib.util.spec_from_file_location("to_onnx", ROOT / "export" / "to_onnx.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 @pytest.fixture(scope="module")
 def checkpoint(demos, tmp_path_factory):
     """A checkpoint shaped like the recipe's (spec, weights, config) for a state policy."""
     from omegaconf import OmegaConf
 
     policy = trained_like(demos, 2, [])
-    config = OmegaConf.to_container(load_cli().recipe_config("Lift", "small", "state"))
+    config = OmegaConf.to_container(load_to_onnx_cli().recipe_config("Lift", "small", "state"))
     config["env"]["proprio_keys"] = ["robot0_eef_pos", "robot0_gripper_qpos"]
     spec = PolicySpec(
         model=policy.config.to_dict(),
@@ -228,7 +219,7 @@ def checkpoint(demos, tmp_path_factory):
 
 
 def test_cli_verifies_a_checkpoint_and_writes_the_record(checkpoint, demos, tmp_path, capsys):
-    cli = load_cli()
+    cli = load_to_onnx_cli()
     out = tmp_path / "policy.onnx"
     args = ["--checkpoint", str(checkpoint), "--depth", "2", "--verify", "--data", str(demos)]
     assert cli.run([*args, "--out", str(out), "--timing-calls", "20"]) == 0
@@ -251,7 +242,7 @@ def test_cli_verifies_a_checkpoint_and_writes_the_record(checkpoint, demos, tmp_
 def test_cli_quantize_int8_writes_both_models(checkpoint, demos, tmp_path, capsys):
     out = tmp_path / "policy.onnx"
     args = ["--checkpoint", str(checkpoint), "--verify", "--data", str(demos), "--out", str(out)]
-    assert load_cli().run([*args, "--quantize", "int8", "--timing-calls", "8"]) == 0
+    assert load_to_onnx_cli().run([*args, "--quantize", "int8", "--timing-calls", "8"]) == 0
     fp32 = json.loads(out.with_suffix(".json").read_text())
     int8 = json.loads((tmp_path / "policy_int8.json").read_text())
     assert "quantization" not in fp32 and fp32["max_abs_err"] <= TOLERANCE
@@ -284,7 +275,7 @@ def test_cli_bad_input_is_one_line_and_exit_2(args, message, tmp_path, capsys, c
     args = [a.format(tmp=tmp_path) for a in args]
     if "--checkpoint" not in args:
         args += ["--checkpoint", str(checkpoint)]
-    assert load_cli().run([*args, "--out", str(tmp_path / "x.onnx")]) == 2
+    assert load_to_onnx_cli().run([*args, "--out", str(tmp_path / "x.onnx")]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and err.startswith("to_onnx.py: error: ")
     assert re.search(message, err), err

@@ -9,10 +9,16 @@ import torch
 
 from rcp_modules.deploy.onnx_export import export_and_check, export_onnx, random_observations
 from rcp_modules.deploy.onnx_policy import OnnxPolicy
-from rcp_modules.deploy.quantize import fold_constants, gemms_to_matmuls
+from rcp_modules.deploy.quantize import (
+    QUANTIZATIONS,
+    chunk_differences,
+    fold_constants,
+    gemms_to_matmuls,
+    quantize_int8,
+)
 from rcp_modules.keys import ACTION_CHUNK
 from rcp_modules.policy.normalize import Stats
-from tests.helpers import observation_batch, tiny_policy
+from tests.helpers import load_to_onnx_cli, observation_batch, tiny_policy
 
 pytest.importorskip("onnxruntime")
 
@@ -95,5 +101,43 @@ def test_quantized_tolerance_and_unknown_quantization(policy, tmp_path):
             quantized_tolerance=1e-9,
         )
     assert (tmp_path / "policy_int8.json").is_file()  # written before the error
-    with pytest.raises(ValueError, match=r"quantize must be one of \('int8',\)"):
+    with pytest.raises(ValueError, match=r"quantize must be one of \('int8', 'int8_channel'\)"):
         export_and_check(policy, tmp_path / "x.onnx", 2, quantize="int4")
+
+
+def test_chunk_differences_separate_joints_from_the_gripper_and_count_sign_flips():
+    reference = np.zeros((2, 4, 3), dtype=np.float32)
+    reference[..., -1] = 1.0
+    other = reference.copy()
+    other[0, 1, 0] = 0.5
+    other[1, 2, -1] = -0.25
+    other[1, 3, -1] = 0.5
+    differences = chunk_differences(reference, other)
+    assert differences["joint_max_abs_err"] == pytest.approx(0.5)
+    assert differences["joint_mean_abs_err"] == pytest.approx(0.5 / 16)
+    assert differences["gripper_max_abs_err"] == pytest.approx(1.25)
+    assert differences["gripper_mean_abs_err"] == pytest.approx(1.75 / 8)
+    assert differences["gripper_sign_flips"] == pytest.approx(1 / 8)
+    with pytest.raises(ValueError, match="differ"):
+        chunk_differences(reference, other[:1])
+
+
+def test_per_channel_quantization_is_named_in_its_file_record_and_graph(policy, tmp_path):
+    observations = {"random": random_observations(policy, 8, torch.Generator().manual_seed(2))}
+    record = export_and_check(
+        policy, tmp_path / "policy.onnx", 2, observations, timing_calls=0, quantize="int8_channel"
+    )
+    assert record["model"] == "policy_int8_channel.onnx"
+    quantization = record["quantization"]
+    assert quantization["name"] == "int8_channel" and quantization["per_channel"] is True
+    assert quantization["weights"].startswith("int8, per channel")
+    runtime = OnnxPolicy(tmp_path / "policy_int8_channel.onnx")
+    assert runtime.metadata["quantization"] == "int8_channel"
+    per_tensor = quantize_int8(tmp_path / "policy.onnx", tmp_path / "per_tensor.onnx")
+    assert per_tensor["name"] == "int8" and per_tensor["per_channel"] is False
+
+
+def test_the_quantization_names_of_the_recipe_and_the_cli_are_the_exporters():
+    from rcp_modules.train import evaluation
+
+    assert evaluation.QUANTIZATIONS == QUANTIZATIONS == load_to_onnx_cli().QUANTIZATIONS

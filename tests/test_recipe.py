@@ -346,7 +346,7 @@ def test_wilson_interval_holds_the_rate_at_both_ends(n):
         ),
         (
             lambda: EvalConfig(backend="onnx", quantize="int4"),
-            r"eval.quantize must be null or one of \(.int8.,\)",
+            r"eval.quantize must be null or one of \(.int8., .int8_channel.\)",
         ),
         (lambda: EvalConfig(quantize="int8"), "eval.quantize=int8 needs eval.backend=onnx"),
     ],

@@ -307,7 +307,7 @@ def export_and_check(
     """Export, check parity on each named set of ``observations``, time the runtimes, and write
     the record to ``<path without .onnx>.json``; returns the record.
 
-    With ``quantize="int8"`` the fp32 graph is also quantized (:func:`quantize_int8`) to
+    With ``quantize="int8"`` (or another of :data:`QUANTIZATIONS`) the fp32 graph is also quantized (:func:`quantize_int8`) to
     :func:`quantized_path`, checked against PyTorch alike and timed in the same interleaved run
     as eager and fp32; its own record (``<stem>_int8.json``, with a ``quantization`` entry) is
     the one returned. Raises ``ValueError`` when the fp32 graph differs from eager by more than
@@ -315,7 +315,7 @@ def export_and_check(
     the records are written first.
     """
     from rcp_modules.deploy.onnx_policy import OnnxPolicy
-    from rcp_modules.deploy.quantize import QUANTIZATIONS, quantize_int8
+    from rcp_modules.deploy.quantize import QUANTIZATION_ARGS, QUANTIZATIONS, quantize_int8
 
     if quantize is not None and quantize not in QUANTIZATIONS:
         raise ValueError(f"quantize must be one of {QUANTIZATIONS} or None, got {quantize!r}")
@@ -324,7 +324,7 @@ def export_and_check(
     quantization = None
     if quantize is not None:
         int8_path = quantized_path(path, quantize)
-        quantization = quantize_int8(path, int8_path)
+        quantization = quantize_int8(path, int8_path, **QUANTIZATION_ARGS[quantize], name=quantize)
         runtimes["onnxruntime_int8"] = OnnxPolicy(int8_path, threads)
     extras: dict[str, dict[str, Any]] = {name: {} for name in runtimes}
     if observations:

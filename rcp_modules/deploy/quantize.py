@@ -25,7 +25,12 @@ import numpy as np
 from rcp_modules.deploy.onnx_policy import METADATA_PREFIX
 
 INT8 = "int8"
-QUANTIZATIONS = (INT8,)
+INT8_PER_CHANNEL = "int8_channel"
+QUANTIZATION_ARGS: dict[str, dict[str, Any]] = {INT8: {}, INT8_PER_CHANNEL: {"per_channel": True}}
+"""Each named quantization (``--quantize``, ``eval.quantize``) as :func:`quantize_int8` arguments:
+``int8`` has one weight scale per tensor, ``int8_channel`` one per output channel (lower error,
+a little slower; ``benchmarks/int8_variants.py``)."""
+QUANTIZATIONS = tuple(QUANTIZATION_ARGS)
 QUANTIZER = "onnxruntime.quantization.quantize_dynamic"
 
 
@@ -117,6 +122,7 @@ def quantize_int8(
     reduce_range: bool = True,
     per_channel: bool = False,
     fp32_below: int = 16,
+    name: str | None = None,
 ) -> dict[str, Any]:
     """Write the int8 version of the fp32 graph ``source`` to ``target``; returns how it was made.
 
@@ -127,11 +133,14 @@ def quantize_int8(
     ``reduce_range`` keeps the weights to 7 bits: without it, CPUs without VNNI (AVX2, plain
     AVX-512) saturate the uint8 x int8 products in int16 (an untrained base model on an AVX2 host:
     0.21 action std of error against 0.025 with it). The graph's ``metadata_props`` are kept,
-    plus ``rcp.quantization``.
+    plus ``rcp.quantization``: ``name``, by default the :data:`QUANTIZATIONS` entry these
+    arguments make.
     """
     import onnx
     from onnxruntime.quantization import QuantType, quantize_dynamic
 
+    if name is None:
+        name = INT8_PER_CHANNEL if per_channel else INT8
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
     metadata = {
@@ -158,7 +167,7 @@ def quantize_int8(
             )
         model = onnx.load(str(quantized))
     del model.metadata_props[:]
-    for key, value in {**metadata, METADATA_PREFIX + "quantization": json.dumps(INT8)}.items():
+    for key, value in {**metadata, METADATA_PREFIX + "quantization": json.dumps(name)}.items():
         entry = model.metadata_props.add()
         entry.key, entry.value = key, value
     onnx.checker.check_model(model)
@@ -171,6 +180,7 @@ def quantize_int8(
         tmp.unlink(missing_ok=True)
     return {
         "type": INT8,
+        "name": name,
         "method": "dynamic",
         "quantizer": QUANTIZER,
         "weights": f"int8, per {'channel' if per_channel else 'tensor'}, symmetric"
@@ -184,4 +194,22 @@ def quantize_int8(
         "reduce_range": reduce_range,
         "per_channel": per_channel,
         "source_model": Path(source).name,
+    }
+
+
+def chunk_differences(reference: np.ndarray, other: np.ndarray) -> dict[str, float]:
+    """How far the chunks ``other`` are from ``reference`` (both ``[n, H, action_dim]``, raw
+    action units, the gripper command last): the joint targets' largest and mean absolute error,
+    the gripper command's, and the share of steps whose gripper command changes sign."""
+    if reference.shape != other.shape:
+        raise ValueError(f"chunks of shapes {reference.shape} and {other.shape} differ")
+    joints = np.abs(other[..., :-1] - reference[..., :-1])  # [n, H, J]
+    gripper = np.abs(other[..., -1] - reference[..., -1])  # [n, H]
+    flips = np.sign(other[..., -1]) != np.sign(reference[..., -1])  # [n, H]
+    return {
+        "joint_max_abs_err": float(joints.max()),
+        "joint_mean_abs_err": float(joints.mean()),
+        "gripper_max_abs_err": float(gripper.max()),
+        "gripper_mean_abs_err": float(gripper.mean()),
+        "gripper_sign_flips": float(flips.mean()),
     }

@@ -18,7 +18,7 @@ from rcp_modules.policy.execution import TemporalEnsembleActor, chunk_executor
 
 EXECUTIONS = ("ensemble", "open_loop", "receding")
 BACKENDS = ("torch", "onnx")
-QUANTIZATIONS = ("int8",)  # rcp_modules.deploy.quantize.QUANTIZATIONS
+QUANTIZATIONS = ("int8", "int8_channel")  # rcp_modules.deploy.quantize.QUANTIZATIONS
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:

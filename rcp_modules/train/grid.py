@@ -257,6 +257,7 @@ class Grid:
         self.overrides, self.runner, self.title = list(overrides), runner, title
         self.evaluation = evaluation_for(self.overrides)  # how this grid's cells act
         self.records: dict[str, dict[str, Any]] = {}
+        self.handled: set[str] = set()  # cells this process ran or reused: its records are newest
         if self.summary_path.is_file():
             saved = json.loads(self.summary_path.read_text())
             self.records = {r["name"]: r for r in saved.get("cells", [])}
@@ -414,6 +415,7 @@ class Grid:
                 record = self.run_cell(cell)
                 verb = f"ran in {time.perf_counter() - start:.0f} s"
             self.records[cell.name] = record
+            self.handled.add(cell.name)
             self.write_summary()
             wins = sum(record["success"])
             log(
@@ -437,11 +439,12 @@ class Grid:
         }
 
     def write_summary(self) -> None:
-        """Rewrite the summary files; cells another grid process added to them are kept."""
+        """Rewrite the summary files; cells another grid process wrote to them since are kept."""
         if self.summary_path.is_file():
             saved = json.loads(self.summary_path.read_text())
             for record in saved.get("cells", []):
-                self.records.setdefault(record["name"], record)
+                if record["name"] not in self.handled:
+                    self.records[record["name"]] = record
         summary = self.summary()
         write_atomic(self.summary_path, json.dumps(summary, indent=2) + "\n")
         write_atomic(self.summary_path.with_suffix(".md"), summary_markdown(summary))

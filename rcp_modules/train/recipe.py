@@ -17,7 +17,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from rcp_modules.baselines.act import ACTConfig, act_preset
-from rcp_modules.data.buffer import load_windows, make_replay_buffer
+from rcp_modules.data.buffer import load_observations, load_windows, make_replay_buffer
 from rcp_modules.data.collect import CollectConfig, collect
 from rcp_modules.data.env_meta import env_obs_name
 from rcp_modules.data.robomimic import demo_names
@@ -196,6 +196,19 @@ def observation_names(cfg: DictConfig) -> tuple[list[str], list[str]]:
     if policy_kind(cfg) == "act":
         state.append(ANCHOR_NAME)
     return state, [camera_name(camera) for camera in cfg.obs.cameras]
+
+
+def dataset_observations(
+    cfg: DictConfig, in_keys: list, n: int, data: str | Path | None = None
+) -> list[torch.Tensor]:
+    """``n`` observations spread over the run's demos (or ``data``), one tensor per ``in_keys``
+    entry, in that order: the inputs of an exported graph."""
+    path = Path(data) if data is not None else demo_file(cfg)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no demo file to draw observations from (pass the data)")
+    state, cameras = observation_names(cfg)
+    steps = load_observations(path, [*state, *cameras, ANCHOR_NAME], n, None, cfg.env.action_space)
+    return [steps.get(key) for key in in_keys]
 
 
 def env_kwargs(cfg: DictConfig, evaluation: bool = False) -> dict[str, Any]:

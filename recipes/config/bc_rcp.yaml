@@ -54,6 +54,6 @@ eval:
   video: false        # with a camera (obs=rgb): save the first video_episodes episodes as mp4
   video_episodes: 3
   backend: torch      # torch | onnx: export policy.onnx (full depth) and act with onnxruntime
-  quantize: null      # null | int8 (backend onnx): also write policy_int8.onnx and act with it
+  quantize: null      # null | int8 | int8_channel (backend onnx): also write policy_<quantize>.onnx and act with it
 
 progress: true
