@@ -223,6 +223,25 @@ def test_a_cell_trained_with_another_default_is_trained_again(tmp_path):
     assert grid.changed_training(Cell("Square", "rcp", 0), unrecorded) == ["unrecorded settings"]
 
 
+def test_a_cell_training_again_beside_an_older_summary_record_is_not_finished(tmp_path):
+    """Another process (a sweep reusing the report grid's cells) must not take the summary's
+    record of the old training for the run now in the cell's directory."""
+    lift = Cell("Lift", "rcp", 0)
+    make_grid(tmp_path, FakeRecipe(tmp_path, steps=7)).run([lift], log=lambda _: None)
+    grid = make_grid(tmp_path, FakeRecipe(tmp_path))
+    run_dir = tmp_path / grid.run_dir(lift)
+    (run_dir / "results.json").unlink()  # training again with the current settings
+    (run_dir / ".hydra").mkdir()
+    (run_dir / ".hydra" / "config.yaml").write_text(OmegaConf.to_yaml(grid.training(lift)))
+    assert grid.changed_training(lift, None) == []  # the run in progress resumes
+    assert grid.existing(lift)["training"]["train"]["steps"] == 7  # the summary's old record
+    assert grid.finished(lift) is None
+    recipe = FakeRecipe(tmp_path)
+    make_grid(tmp_path, recipe).run([lift], log=lambda _: None)
+    assert any(a.startswith("resume=") for a in recipe.calls[0])
+    assert not (tmp_path / "runs/Lift_rcp_seed0.superseded").exists()
+
+
 def test_a_run_directory_of_another_command_is_refused(tmp_path):
     make_grid(tmp_path, FakeRecipe(tmp_path)).run(cells(["Lift"], ["rcp"], [0]), log=lambda _: None)
     (tmp_path / "docs" / "grid.json").unlink()

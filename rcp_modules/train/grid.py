@@ -301,11 +301,16 @@ class Grid:
         return training_for(cell.policy, self.argv(cell)[1:])
 
     def changed_training(self, cell: Cell, record: dict[str, Any] | None) -> list[str]:
-        """The settings the cell's run (its run directory's config, else ``record``) was trained
-        with otherwise than its command would train now (dotted keys), or
-        ``["unrecorded settings"]`` for a record that does not say."""
-        config = self.root / self.run_dir(cell) / ".hydra" / "config.yaml"
-        if config.is_file():
+        """The settings ``record``'s run (with no record: the run in the cell's run directory,
+        finished or not) was trained with otherwise than its command would train now (dotted
+        keys), or ``["unrecorded settings"]`` for a record that does not say.
+
+        The run directory's config speaks for a record only where that directory holds the
+        record's run (its ``results.json``): one being trained again beside a summary's older
+        record says nothing of how that record was trained."""
+        run_dir = self.root / self.run_dir(cell)
+        config = run_dir / ".hydra" / "config.yaml"
+        if config.is_file() and (record is None or (run_dir / "results.json").is_file()):
             from omegaconf import OmegaConf
 
             trained = training_settings(OmegaConf.load(config))
@@ -397,12 +402,12 @@ class Grid:
                 else "reused"
             )
             if record is None:
-                changed = self.changed_training(cell, self.existing(cell))
+                run_dir = self.root / self.run_dir(cell)
+                stopped = run_dir.exists() and not (run_dir / "results.json").is_file()
+                changed = self.changed_training(cell, None if stopped else self.existing(cell))
                 if changed:
                     self.records.pop(cell.name, None)
-                    kept = (
-                        self.set_aside(cell) if (self.root / self.run_dir(cell)).exists() else None
-                    )
+                    kept = self.set_aside(cell) if run_dir.exists() else None
                     log(
                         f"[{index}/{len(grid)}] {cell.name}: trained otherwise than its command "
                         f"trains now ({', '.join(changed)}): training it again"
