@@ -9,8 +9,9 @@ Run from the repository root (hours on the 2-core machine; it resumes where it s
         --checkpoints-from tuning eval.execution=receding     # the same weights, evaluated again
 
 Writes docs/results/<name>.{json,md,png} after every cell and keeps each cell's run directory
-and log under outputs/<name>/. ``--eval-seeds report`` (default) evaluates on the seeds from
-1,000,000, ``tuning`` on those from 2,000,000: choose hyperparameters on the tuning seeds.
+and log under outputs/<name>/; ``--summary-only`` rewrites them from the finished cells and runs
+none. ``--eval-seeds report`` (default) evaluates on the seeds from 1,000,000, ``tuning`` on
+those from 2,000,000: choose hyperparameters on the tuning seeds.
 """
 
 from __future__ import annotations
@@ -50,6 +51,11 @@ def main() -> None:
         help="evaluate the trained cells of grid NAME (OUT/NAME/<cell>) instead of training",
     )
     parser.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
+    parser.add_argument(
+        "--summary-only",
+        action="store_true",
+        help="rewrite the summary from the finished cells, run nothing",
+    )
     args = parser.parse_intermixed_args()  # overrides may come before or after the options
     name = args.name or ("success" if args.eval_seeds == "report" else "tuning")
     report = name == "success" and args.eval_seeds == "report" and not args.overrides
@@ -71,7 +77,10 @@ def main() -> None:
             state = "finished" if grid.finished(cell) else "to run"
             print(f"{cell.name} ({state}): {grid.command(cell)}")
         return
-    summary = grid.run(todo, log=lambda line: print(line, flush=True))
+    if args.summary_only:
+        summary = grid.refresh(todo)
+    else:
+        summary = grid.run(todo, log=lambda line: print(line, flush=True))
     print(f"wrote {grid.summary_path} (.md, .png): {len(summary['cells'])} cells")
 
 

@@ -1,6 +1,7 @@
 """The success grid: cells run the recipe's command, finished cells are reused, a crash loses none."""
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -240,6 +241,33 @@ def test_a_cell_training_again_beside_an_older_summary_record_is_not_finished(tm
     make_grid(tmp_path, recipe).run([lift], log=lambda _: None)
     assert any(a.startswith("resume=") for a in recipe.calls[0])
     assert not (tmp_path / "runs/Lift_rcp_seed0.superseded").exists()
+
+
+def test_a_record_trained_otherwise_is_left_out_of_the_goals_until_it_runs_again(tmp_path):
+    """A default changed since a cell ran: its record is listed apart, kept through rewrites by
+    other grid processes, and replaced when the cell runs again."""
+    lift_rcp, lift_act = Cell("Lift", "rcp", 0), Cell("Lift", "act", 0)
+    make_grid(tmp_path, FakeRecipe(tmp_path, steps=7)).run([lift_act], log=lambda _: None)
+    shutil.rmtree(tmp_path / "runs")  # a fresh clone: the summary's records only
+    grid = make_grid(tmp_path, FakeRecipe(tmp_path), targets={"Lift": 1.0})
+    grid.run([lift_rcp], log=lambda _: None)
+    summary = json.loads((tmp_path / "docs" / "grid.json").read_text())
+    assert [c["name"] for c in summary["cells"]] == ["Lift_rcp_seed0"]
+    (old,) = summary["outdated"]
+    assert old["name"] == "Lift_act_seed0" and old["outdated_by"] == ["train.steps"]
+    assert summary["paired"] == [] and {g["policy"] for g in summary["groups"]} == {"rcp"}
+    assert (
+        "- Lift_act_seed0: 67%, trained or evaluated otherwise"
+        in (tmp_path / "docs" / "grid.md").read_text()
+    )
+    refreshed = make_grid(tmp_path, FakeRecipe(tmp_path)).refresh([lift_rcp, lift_act])
+    assert [c["name"] for c in refreshed["outdated"]] == ["Lift_act_seed0"]  # nothing ran
+    recipe = FakeRecipe(tmp_path)
+    make_grid(tmp_path, recipe).run([lift_act], log=lambda _: None)
+    assert len(recipe.calls) == 1
+    summary = json.loads((tmp_path / "docs" / "grid.json").read_text())
+    assert sorted(c["name"] for c in summary["cells"]) == ["Lift_act_seed0", "Lift_rcp_seed0"]
+    assert summary["outdated"] == []
 
 
 def test_a_run_directory_of_another_command_is_refused(tmp_path):

@@ -259,8 +259,7 @@ class Grid:
         self.records: dict[str, dict[str, Any]] = {}
         self.handled: set[str] = set()  # cells this process ran or reused: its records are newest
         if self.summary_path.is_file():
-            saved = json.loads(self.summary_path.read_text())
-            self.records = {r["name"]: r for r in saved.get("cells", [])}
+            self.records = {r["name"]: r for r in saved_records(self.summary_path)}
 
     def run_dir(self, cell: Cell) -> Path:
         return self.out_dir / cell.name
@@ -429,8 +428,42 @@ class Grid:
             )
         return self.summary()
 
+    def outdated(self, record: dict[str, Any]) -> list[str]:
+        """Why a finished record no longer stands for its cell's command: the settings it was
+        trained with otherwise (dotted keys), and ``"evaluation"`` if it acted otherwise. A
+        record borrowed from ``reuse_from`` (another run directory) was checked when it was
+        taken (:meth:`borrowed`)."""
+        cell = Cell(record["task"], record["policy"], record["seed"])
+        own = record.get("run_dir", str(self.run_dir(cell))) == str(self.run_dir(cell))
+        changed = self.changed_training(cell, record) if own else []
+        if recorded_evaluation(record) != self.evaluation:
+            changed.append("evaluation")
+        return changed
+
+    def refresh(self, grid: Sequence[Cell]) -> dict[str, Any]:
+        """Rewrite the summary from ``grid``'s finished cells (their run directories first),
+        running nothing: e.g. after grid processes of an older version wrote to it."""
+        for cell in grid:
+            record = self.finished(cell)
+            if record is not None:
+                self.records[cell.name] = record
+                self.handled.add(cell.name)
+        self.write_summary()
+        return self.summary()
+
     def summary(self) -> dict[str, Any]:
-        records = sorted(self.records.values(), key=lambda r: (r["task"], r["policy"], r["seed"]))
+        """The finished cells as the commands train and act now; the records of cells trained or
+        evaluated otherwise (a default changed since, the cell not run again yet) apart, as
+        ``"outdated"``, so that no goal or difference is computed from them."""
+        records, outdated = [], []
+        for record in sorted(
+            self.records.values(), key=lambda r: (r["task"], r["policy"], r["seed"])
+        ):
+            changed = self.outdated(record)
+            if changed:
+                outdated.append({**record, "outdated_by": changed})
+            else:
+                records.append(record)
         return {
             "title": self.title,
             "machines": sorted({r.get("machine", "unknown") for r in records}),
@@ -441,19 +474,28 @@ class Grid:
             "paired": paired_differences(records),
             **({"goals": goal_checks(records, self.targets)} if self.targets is not None else {}),
             "cells": records,
+            "outdated": outdated,
         }
 
     def write_summary(self) -> None:
         """Rewrite the summary files; cells another grid process wrote to them since are kept."""
         if self.summary_path.is_file():
-            saved = json.loads(self.summary_path.read_text())
-            for record in saved.get("cells", []):
+            for record in saved_records(self.summary_path):
                 if record["name"] not in self.handled:
                     self.records[record["name"]] = record
         summary = self.summary()
         write_atomic(self.summary_path, json.dumps(summary, indent=2) + "\n")
         write_atomic(self.summary_path.with_suffix(".md"), summary_markdown(summary))
         save_success_figure(summary, self.summary_path.with_suffix(".png"))
+
+
+def saved_records(summary_path: Path) -> list[dict[str, Any]]:
+    """Every cell record of a written summary, its outdated ones included (without the mark)."""
+    saved = json.loads(summary_path.read_text())
+    outdated = [
+        {k: v for k, v in r.items() if k != "outdated_by"} for r in saved.get("outdated", [])
+    ]
+    return [*saved.get("cells", []), *outdated]
 
 
 def summarize(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -643,6 +685,13 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         f"{acting(recorded_evaluation(r))})"
         for r in summary["cells"]
     )
+    outdated = "".join(
+        f"- {r['name']}: {r['success_rate']:.0%}, trained or evaluated otherwise than its command "
+        f"now does ({', '.join(r['outdated_by'])}): to run again\n"
+        for r in summary.get("outdated", [])
+    )
+    if outdated:
+        outdated = f"Records left out above until their cells run again:\n\n{outdated}\n"
     machines = "; ".join(summary["machines"]) or "none yet"
     first = summary["eval_seed_offset"]
     return (
@@ -655,6 +704,7 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         "episode; the interval is the normal approximation over the pairs.\n\n"
         f"{paired}\n\n"
         f"{goals}"
+        f"{outdated}"
         f"Commands:\n\n{commands}\n"
     )
 
