@@ -8,7 +8,9 @@ a cell that acted otherwise is evaluated again from its checkpoint, one trained 
 trained again (its old run directory kept beside it as ``<name>.superseded``). The summary (JSON,
 markdown, figure) is rewritten after every cell, so a crash loses no finished cell. The
 summary keeps every cell's record, so a grid also resumes from it where the run directories
-are gone (a fresh clone with the committed ``docs/results/<name>.json``).
+are gone (a fresh clone with the committed ``docs/results/<name>.json``); records trained or
+evaluated otherwise than their commands now do stay in it apart (``"outdated"``), outside its
+tables and goals, until their cells run again.
 """
 
 from __future__ import annotations
