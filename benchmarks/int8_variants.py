@@ -4,9 +4,9 @@
         [--n 400] [--threads 1]
 
 For each run directory (a finished ``recipes/bc_rcp.py`` run): export the fp32 graph at the
-model's depth, quantize it with each entry of :data:`VARIANTS` (arguments of
-``rcp_modules.deploy.quantize.quantize_int8``), and run fp32 and every int8 graph at batch 1
-(as the evaluation acts; dynamic quantization takes each activation's range over the batch) on
+model's depth, quantize it with each named quantization
+(``rcp_modules.deploy.quantize.QUANTIZATION_ARGS``: ``int8``, ``int8_channel``), and run fp32
+and every int8 graph at batch 1 (as the evaluation acts; dynamic quantization takes each activation's range over the batch) on
 ``n`` observations spread over the run's demos. Per variant: the joint targets' largest and mean
 error (radians), the gripper command's mean error and the share of chunk steps whose gripper
 command has the other sign than fp32's (a grasp opened or closed at another step), and the time
@@ -29,16 +29,11 @@ from omegaconf import OmegaConf
 from rcp_modules.benchmarking import TIMING_PROTOCOL, interleaved_median_ms, machine, markdown_table
 from rcp_modules.deploy.onnx_export import export_onnx
 from rcp_modules.deploy.onnx_policy import OnnxPolicy
-from rcp_modules.deploy.quantize import chunk_differences, quantize_int8
+from rcp_modules.deploy.quantize import QUANTIZATION_ARGS, chunk_differences, quantize_int8
 from rcp_modules.train.recipe import dataset_observations
 from rcp_modules.train.trainer import load_policy
 
 ROOT = Path(__file__).resolve().parents[1]
-VARIANTS: dict[str, dict] = {
-    "per tensor (default)": {},
-    "per channel": {"per_channel": True},
-}
-"""Name -> ``quantize_int8`` arguments."""
 
 
 def run_chunks(graph: OnnxPolicy, observations: list[torch.Tensor]) -> np.ndarray:
@@ -55,9 +50,9 @@ def compare(run: Path, n: int, threads: int, timing_calls: int, workdir: Path) -
     fp32_path = export_onnx(policy, workdir / f"{run.name}.onnx", policy.config.depth)
     graphs = {"fp32": OnnxPolicy(fp32_path, threads)}
     quantizations = {}
-    for i, (name, kwargs) in enumerate(VARIANTS.items()):
-        path = workdir / f"{run.name}_int8_{i}.onnx"
-        quantizations[name] = quantize_int8(fp32_path, path, **kwargs)
+    for name, kwargs in QUANTIZATION_ARGS.items():
+        path = workdir / f"{run.name}_{name}.onnx"
+        quantizations[name] = quantize_int8(fp32_path, path, **kwargs, name=name)
         graphs[name] = OnnxPolicy(path, threads)
     chunks = {name: run_chunks(graph, observations) for name, graph in graphs.items()}
     first = [o[:1].numpy() for o in observations]
@@ -135,7 +130,7 @@ def main() -> None:
         f"times: {TIMING_PROTOCOL}, {args.timing_calls} timed calls per graph"
     )
     args.out_dir.mkdir(parents=True, exist_ok=True)
-    record = {"method": method, "variants": VARIANTS, "rows": rows}
+    record = {"method": method, "variants": QUANTIZATION_ARGS, "rows": rows}
     (args.out_dir / "int8_variants.json").write_text(json.dumps(record, indent=2) + "\n")
     header = "# int8 variants on dataset observations (`python benchmarks/int8_variants.py`)\n\n"
     (args.out_dir / "int8_variants.md").write_text(f"{header}{method}.\n\n{table(rows)}\n")

@@ -450,8 +450,7 @@ class Grid:
             if record is not None:
                 self.records[cell.name] = record
                 self.handled.add(cell.name)
-        self.write_summary()
-        return self.summary()
+        return self.write_summary()
 
     def summary(self) -> dict[str, Any]:
         """The finished cells as the commands train and act now; the records of cells trained or
@@ -479,8 +478,9 @@ class Grid:
             "outdated": outdated,
         }
 
-    def write_summary(self) -> None:
-        """Rewrite the summary files; cells another grid process wrote to them since are kept."""
+    def write_summary(self) -> dict[str, Any]:
+        """Rewrite the summary files (and return the summary); cells another grid process wrote
+        to them since are kept."""
         if self.summary_path.is_file():
             for record in saved_records(self.summary_path):
                 if record["name"] not in self.handled:
@@ -489,6 +489,7 @@ class Grid:
         write_atomic(self.summary_path, json.dumps(summary, indent=2) + "\n")
         write_atomic(self.summary_path.with_suffix(".md"), summary_markdown(summary))
         save_success_figure(summary, self.summary_path.with_suffix(".png"))
+        return summary
 
 
 def saved_records(summary_path: Path) -> list[dict[str, Any]]:
