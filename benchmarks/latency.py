@@ -434,6 +434,15 @@ def markdown(results: dict, calls: int, warmup: int, batch_calls: int) -> list[s
             "",
             "Where RCP's H=16 onnxruntime time goes (onnxruntime profiler, kernel time):",
             "",
+            *(
+                [
+                    f"Kernels: {results['profile_h16_kernel_share']:.0%} of the session's run time; "
+                    "the rest is the executor between nodes.",
+                    "",
+                ]
+                if "profile_h16_kernel_share" in results
+                else []
+            ),
             "| operator | nodes | share |",
             "|---|---|---|",
         ]
@@ -494,10 +503,11 @@ def main() -> None:
     missed = any(not g["holds"] for g in results["goals"] if "RCP state" in g["goal"])
     profile_key = f"RCP base | {ORT} | state | 16"
     if missed and profile_key in rows:
+        profile = onnx_op_profile(rows[profile_key]["onnx"])
         results["profile_h16"] = [
-            {"op": op, "nodes": n, "share": share}
-            for op, n, share in onnx_op_profile(rows[profile_key]["onnx"])[:8]
+            {"op": op, "nodes": n, "share": share} for op, n, share in profile.rows[:8]
         ]
+        results["profile_h16_kernel_share"] = profile.kernel_share
     args.out_dir.mkdir(parents=True, exist_ok=True)
     (args.out_dir / "latency.json").write_text(json.dumps(results, indent=2))
     plot(rows, args.out_dir / "latency.png")

@@ -34,10 +34,11 @@ def test_flops_grow_with_depth():
 
 def test_onnx_profile_shares_sum_to_one(tmp_path):
     path = export_onnx(tiny_policy().eval(), tmp_path / "m.onnx", 1)
-    rows = onnx_op_profile(path, calls=5)
-    ops = {op for op, _, _ in rows}
+    profile = onnx_op_profile(path, calls=5)
+    ops = {op for op, _, _ in profile.rows}
     assert {"MatMul", "Attention"} <= ops
-    assert sum(share for _, _, share in rows) == pytest.approx(1.0)
+    assert sum(share for _, _, share in profile.rows) == pytest.approx(1.0)
+    assert 0 < profile.kernel_ms < profile.run_ms  # kernels run inside the session's run
     assert list(tmp_path.iterdir()) == [path]  # the profiler's file is cleaned up
     assert "cores" in machine()
 

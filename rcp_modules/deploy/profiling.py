@@ -7,6 +7,7 @@ import os
 import shutil
 import tempfile
 from collections import Counter
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -39,9 +40,24 @@ def optimized_node_counts(path: str | os.PathLike, threads: int | None = None) -
     return Counter(node.op_type for node in graph.node)
 
 
-def onnx_op_profile(path: str | os.PathLike, calls: int = 300, threads: int | None = None):
-    """onnxruntime's profiler over ``calls`` batch-1 runs on random inputs: rows of
-    ``(operator type, nodes per call, share of kernel time)``, largest share first."""
+@dataclass(frozen=True)
+class OnnxProfile:
+    """onnxruntime's profile of a model: kernel time per operator type and per call."""
+
+    rows: list[tuple[str, int, float]]  # (operator type, nodes per call, share of kernel time)
+    kernel_ms: float  # per call, summed over the nodes' kernels
+    run_ms: float  # per call, the session's whole run (kernels plus the executor between them)
+
+    @property
+    def kernel_share(self) -> float:
+        """Share of the run spent inside kernels; the rest is the executor's per-node overhead."""
+        return self.kernel_ms / self.run_ms
+
+
+def onnx_op_profile(
+    path: str | os.PathLike, calls: int = 300, threads: int | None = None
+) -> OnnxProfile:
+    """onnxruntime's profiler over ``calls`` batch-1 runs on random inputs; rows largest share first."""
     options = session_options(threads)
     options.enable_profiling = True
     workdir = Path(tempfile.mkdtemp(prefix="rcp-ort-profile-"))
@@ -55,9 +71,13 @@ def onnx_op_profile(path: str | os.PathLike, calls: int = 300, threads: int | No
     finally:
         shutil.rmtree(workdir, ignore_errors=True)
     kernel_us, nodes = Counter(), Counter()
+    run_us = 0
     for event in events:
         if event.get("cat") == "Node" and event["name"].endswith("_kernel_time"):
             kernel_us[event["args"]["op_name"]] += event["dur"]
             nodes[event["args"]["op_name"]] += 1
+        elif event.get("cat") == "Session" and event["name"] == "model_run":
+            run_us += event["dur"]
     total = sum(kernel_us.values())
-    return [(op, nodes[op] // calls, us / total) for op, us in kernel_us.most_common()]
+    rows = [(op, nodes[op] // calls, us / total) for op, us in kernel_us.most_common()]
+    return OnnxProfile(rows, total / calls / 1e3, run_us / calls / 1e3)
