@@ -434,15 +434,14 @@ def markdown(results: dict, calls: int, warmup: int, batch_calls: int) -> list[s
             "",
             "Where RCP's H=16 onnxruntime time goes (onnxruntime profiler, kernel time):",
             "",
-            *(
-                [
-                    f"Kernels: {results['profile_h16_kernel_share']:.0%} of the session's run time; "
-                    "the rest is the executor between nodes.",
-                    "",
-                ]
-                if "profile_h16_kernel_share" in results
-                else []
-            ),
+        ]
+        if "profile_h16_kernel_share" in results:
+            share = results["profile_h16_kernel_share"]
+            lines += [
+                f"Kernels: {share:.0%} of the session's run time; the rest is between nodes.",
+                "",
+            ]
+        lines += [
             "| operator | nodes | share |",
             "|---|---|---|",
         ]

@@ -3,7 +3,8 @@
     python benchmarks/onnx_profile.py outputs/onnx/rcp_base_state_Lift_depth2.onnx [--calls 300]
 
 Runs the model at batch 1 on random inputs with onnxruntime's profiling on (which slows every
-node, so the shares matter more than the absolute times) and prints the kernels' share of the run time, then one row per operator type.
+node, so the shares matter more than the absolute times) and prints the kernels' share of the
+session's run time, then one row per operator type.
 """
 
 from __future__ import annotations

@@ -327,11 +327,7 @@ class Grid:
         record = self.existing(cell)
         if record is None:
             return self.borrowed(cell)
-        if self.changed_training(cell, record):
-            return None
-        if recorded_evaluation(record) != self.evaluation:
-            return None  # evaluated otherwise (an older default): run it again, from its checkpoint
-        return record
+        return None if self.outdated(record) else record  # evaluated otherwise: from its checkpoint
 
     def borrowed(self, cell: Cell) -> dict[str, Any] | None:
         """``reuse_from``'s finished run of the cell, if its command trains and acts as this
