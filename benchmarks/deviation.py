@@ -2,12 +2,15 @@
 
     python benchmarks/deviation.py outputs/success/Square_rcp_seed0/checkpoint.pt \
         outputs/success/Square_act_seed0/checkpoint.pt [--out docs/results/deviation_Square]
+    python benchmarks/deviation.py outputs/success/Square_rcp_seed0/checkpoint.pt \
+        --null-parent-latents --out outputs/deviation_null_latents
 
 Each checkpoint's policy reads every step of its run's validation demos (the same file and
 split as its training; no simulator) and is compared with the expert
 (:mod:`rcp_modules.train.deviation`): the L2 deviation of the arm's action entries executed by
 the run's temporal ensembling, per 5% of episode progress, and of each chunk entry. Writes
-``OUT.json`` and ``OUT.png`` and prints a table.
+``OUT.json`` and ``OUT.png`` and prints a table. ``--null-parent-latents`` runs RCP's cascade
+with the null latent at every level (``eval.parent_latents=false``).
 """
 
 from __future__ import annotations
@@ -34,6 +37,11 @@ def main() -> None:
     parser.add_argument("checkpoints", nargs="+", type=Path)
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "deviation")
     parser.add_argument("--bins", type=int, default=20)
+    parser.add_argument(
+        "--null-parent-latents",
+        action="store_true",
+        help="RCP checkpoints act with the null latent at every level (eval.parent_latents=false)",
+    )
     args = parser.parse_args()
     rows = []
     print("| run | policy | task | demos | executed L2 (mean) | chunk L2, first / last entry |")
@@ -41,6 +49,8 @@ def main() -> None:
     for path in args.checkpoints:
         policy, payload = load_policy(path)
         cfg = OmegaConf.create(payload["config"])
+        if hasattr(policy, "parent_latents"):
+            policy.parent_latents = not args.null_parent_latents
         state, cameras = observation_names(cfg)
         keys = list(dict.fromkeys([*state, *cameras, ANCHOR_NAME]))
         windows = load_windows(demo_file(cfg), policy.horizon, "valid", keys, cfg.env.action_space)
@@ -55,6 +65,7 @@ def main() -> None:
                 "policy": kind,
                 "task": cfg.env.name,
                 "seed": cfg.seed,
+                "parent_latents": getattr(policy, "parent_latents", None),
                 **result.to_dict(),
             }
         )
@@ -65,6 +76,8 @@ def main() -> None:
         )
     header = f"{machine()}; torch {torch.__version__}"
     command = "python benchmarks/deviation.py " + " ".join(str(p) for p in args.checkpoints)
+    if args.null_parent_latents:
+        command += " --null-parent-latents"
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.with_suffix(".json").write_text(
         json.dumps({"machine": header, "command": command, "rows": rows}, indent=2) + "\n"

@@ -56,6 +56,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         choices=QUANTIZATIONS,
         help="also write <out>_<quantization>.onnx (dynamic int8; int8_channel: per-channel scales)",
     )
+    parser.add_argument(
+        "--null-parent-latents",
+        action="store_true",
+        help="every level reads the null latent (for a policy trained with train.segment_ratio=1.0)",
+    )
     return parser.parse_args(argv)
 
 
@@ -102,6 +107,7 @@ def main(argv: list[str] | None = None) -> int:
             Path("outputs/onnx")
             / f"rcp_{args.preset}_{args.obs}_{args.env}{horizon}_depth{{depth}}.onnx"
         )
+    policy.parent_latents = not args.null_parent_latents
     depth = policy.config.depth if args.depth is None else args.depth
     policy._check_depth(depth)
     out = args.out or Path(str(default_out).format(depth=depth))

@@ -86,6 +86,7 @@ def graph_metadata(policy: RecursiveCascadePolicy, depth: int) -> dict[str, Any]
         "horizon": policy.tree.horizon,
         "action_dim": policy.action_dim,
         "output_timesteps": output_timesteps(policy, depth),
+        "parent_latents": policy.parent_latents,
     }
 
 

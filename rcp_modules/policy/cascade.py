@@ -32,7 +32,14 @@ class RecursiveCascadePolicy(nn.Module):
     ``config.proprio_token`` it is also an observation token of its own.
 
     ``forward`` takes tensors ordered as ``in_keys``; :class:`CascadeActor` wraps it for TensorDicts.
+
+    ``parent_latents`` (an acting option, not part of the weights): ``True`` (paper Alg. 3) hands
+    each level's aggregated latents to its children; ``False`` gives every level the null latent,
+    the only one segment mode trains with, for a policy trained with ``segment_ratio=1.0``, whose
+    aggregator never received a gradient.
     """
+
+    parent_latents: bool = True
 
     def __init__(
         self,
@@ -175,12 +182,14 @@ class RecursiveCascadePolicy(nn.Module):
         levels = []
         for level in range(depth):
             last = level == depth - 1
+            aggregate = self.parent_latents and not last
             waypoints, aggregated = self.refine(
-                memory_kv, level, starts, ends, end_is_open, latents, aggregate=not last
+                memory_kv, level, starts, ends, end_is_open, latents, aggregate=aggregate
             )
             levels.append(waypoints)
             if not last:
                 starts, ends, end_is_open = self.tree.children(level, waypoints, ends)
+            if aggregate:
                 latents = aggregated.repeat_interleave(k, dim=1)[:, : starts.shape[1]]  # [B, N', D]
         return levels
 

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import torch
 from tensordict.nn import TensorDictModuleBase
+from torch import nn
 from tqdm import tqdm
 
 from rcp_modules.data.collect import EVAL_SEED_OFFSET
@@ -162,6 +165,7 @@ class EvalConfig:
     video_episodes: int = 3
     backend: str = "torch"
     quantize: str | None = None  # with backend onnx: act with the int8 graph
+    parent_latents: bool = True  # RCP: False gives every level the null latent (segment_ratio=1.0)
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -190,11 +194,19 @@ class EvalConfig:
 
 EVALUATION_SETTINGS = ("execution", "decay", "replan_every")
 """The eval.* fields that decide how a checkpoint acts, beside its seeds and episodes."""
+EVALUATION_OPTIONS = {"parent_latents": True}
+"""Later eval.* fields that decide how a checkpoint acts, with their defaults: recorded only when
+set otherwise, so a record written before a field existed reads as acting with its default."""
 
 
-def evaluation_settings(config: EvalConfig) -> dict:
-    """How ``config`` executes chunks, as ``results.json`` records it (``"evaluation"``)."""
-    return {name: getattr(config, name) for name in EVALUATION_SETTINGS}
+def evaluation_settings(config: EvalConfig | Any) -> dict:
+    """How ``config`` (an :class:`EvalConfig` or the recipe's ``eval`` config) executes chunks,
+    as ``results.json`` records it (``"evaluation"``)."""
+    settings = {name: getattr(config, name) for name in EVALUATION_SETTINGS}
+    for name, default in EVALUATION_OPTIONS.items():
+        if getattr(config, name, default) != default:
+            settings[name] = getattr(config, name)
+    return settings
 
 
 def _make_actor(
@@ -209,10 +221,34 @@ def _make_actor(
 
         policy = PolicySpec(**spec).build()
         policy.load_state_dict(state_dict)
+        apply_acting_options(policy, config)
         chunker = make_actor(policy.eval())
     return executor(
         chunker, config.execution, chunker_horizon(chunker), config.decay, config.replan_every
     )
+
+
+def check_acting_options(policy: str, segment_ratio: float, config: EvalConfig) -> None:
+    """Before training: raise on an acting option the ``policy`` kind (``rcp``, ``act``) does
+    not have; warn when RCP would act with the latents of an aggregator it never trains."""
+    if not config.parent_latents and policy != "rcp":
+        raise ValueError(f"eval.parent_latents=false is an option of RCP policies, not {policy!r}")
+    if policy == "rcp" and segment_ratio == 1.0 and config.parent_latents:
+        warnings.warn(
+            "train.segment_ratio=1.0 trains segment mode only, whose latent is the null token: "
+            "the aggregator gets no gradient, and eval.parent_latents=true gives the children its "
+            "untrained latents; eval.parent_latents=false gives them the null token",
+            stacklevel=2,
+        )
+
+
+def apply_acting_options(policy: nn.Module, config: EvalConfig) -> nn.Module:
+    """Set ``config``'s acting options on ``policy`` (before acting or exporting it)."""
+    kind = "rcp" if hasattr(policy, "parent_latents") else type(policy).__name__
+    check_acting_options(kind, 0.0, config)
+    if hasattr(policy, "parent_latents"):
+        policy.parent_latents = config.parent_latents
+    return policy
 
 
 def chunker_horizon(chunker: TensorDictModuleBase) -> int:

@@ -33,7 +33,7 @@ from omegaconf import DictConfig
 
 from rcp_modules.benchmarking import machine, markdown_table
 from rcp_modules.data.collect import EVAL_SEED_OFFSET
-from rcp_modules.train.evaluation import EVALUATION_SETTINGS, wilson_interval
+from rcp_modules.train.evaluation import evaluation_settings, wilson_interval
 from rcp_modules.train.recipe import training_settings
 from rcp_modules.train.trainer import POLICIES
 
@@ -125,8 +125,7 @@ def evaluation_for(overrides: Sequence[str] = ()) -> dict[str, Any]:
     """How a recipe run with ``overrides`` acts: the composed ``eval`` config (``bc_act`` keeps
     ``bc_rcp``'s) with the overrides' ``eval.*`` values."""
     chosen = tuple(o for o in overrides if o.startswith("eval."))
-    settings = _composed("rcp", chosen).eval
-    return {name: settings[name] for name in EVALUATION_SETTINGS}
+    return evaluation_settings(_composed("rcp", chosen).eval)
 
 
 def training_for(policy: str, overrides: Sequence[str] = ()) -> dict[str, Any]:
@@ -190,10 +189,14 @@ def recorded_evaluation(record: dict[str, Any]) -> dict[str, Any]:
 def acting(evaluation: dict[str, Any]) -> str:
     """How a cell executed its chunks, in words for the summary."""
     if evaluation["execution"] == "ensemble":
-        return f"temporal ensembling, m = {evaluation['decay']}"
-    if evaluation["execution"] == "receding":
-        return f"receding horizon, replanning every {evaluation['replan_every']} steps"
-    return "open-loop chunks"
+        words = f"temporal ensembling, m = {evaluation['decay']}"
+    elif evaluation["execution"] == "receding":
+        words = f"receding horizon, replanning every {evaluation['replan_every']} steps"
+    else:
+        words = "open-loop chunks"
+    if not evaluation.get("parent_latents", True):
+        words += ", null parent latents"
+    return words
 
 
 def cell_record(

@@ -28,6 +28,8 @@ from rcp_modules.train.dataset_config import configure_from_dataset, explicit_ke
 from rcp_modules.train.distributed import Distributed, init_distributed, shutdown_distributed
 from rcp_modules.train.evaluation import (
     EvalConfig,
+    apply_acting_options,
+    check_acting_options,
     evaluate_policy,
     evaluation_settings,
     merge_results,
@@ -343,6 +345,7 @@ def run(
     model_cfg = model_config(cfg)
     if eval_cfg.backend == "onnx" and model_cfg.policy != "rcp":
         raise ValueError(f"eval.backend='onnx' exports RCP policies only, not {model_cfg.policy!r}")
+    check_acting_options(model_cfg.policy, train_cfg.segment_ratio, eval_cfg)
     random.seed(cfg.seed)
     np.random.seed(cfg.seed)
     torch.manual_seed(cfg.seed)
@@ -386,7 +389,7 @@ def run(
         if train_cfg.backbone_weights:
             load_backbone_weights(trainer.policy, train_cfg.backbone_weights)
     trainer.fit(progress)
-    policy = trainer.acting_policy.cpu().eval()
+    policy = apply_acting_options(trainer.acting_policy.cpu().eval(), eval_cfg)
     if metrics:
         metrics.write()
         metrics.close()
