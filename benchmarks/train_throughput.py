@@ -106,8 +106,12 @@ def main() -> None:
             tokens = (
                 "-" if not cameras else "map" if keypoints is None else f"{keypoints} keypoints"
             )
-            camera = {"image_crop": cfg.crop, "camera_trunk": trunk, "camera_keypoints": keypoints}
-            model = preset(name, **(camera if cameras else {}))
+            camera = (
+                {"image_crop": cfg.crop, "camera_trunk": trunk, "camera_keypoints": keypoints}
+                if cameras
+                else {}
+            )
+            model = preset(name, **camera)
             windows = load_windows(
                 demos(obs), model.horizon, "train", [*state, *cameras, ANCHOR_NAME]
             )
