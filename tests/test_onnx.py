@@ -225,6 +225,7 @@ def test_cli_verifies_a_checkpoint_and_writes_the_record(checkpoint, demos, tmp_
     assert cli.run([*args, "--out", str(out), "--timing-calls", "20"]) == 0
     record = json.loads(out.with_suffix(".json").read_text())
     assert record["depth"] == 2 and record["horizon"] == 16 and record["opset"] == OPSET
+    assert record["parent_latents"] is True
     names = [f"observation.{n}" for n in ["anchor", *STATE]]
     assert [i["name"] for i in record["inputs"]] == names
     assert record["inputs"][-1]["shape"] == ["batch", 10]
@@ -237,6 +238,15 @@ def test_cli_verifies_a_checkpoint_and_writes_the_record(checkpoint, demos, tmp_
     assert latency["onnxruntime_ms"] > 0 and latency["onnxruntime_intra_op_threads"] >= 1
     printed = capsys.readouterr().out
     assert "parity: max abs err" in printed and "onnxruntime" in printed
+
+
+def test_cli_null_parent_latents_exports_and_verifies_that_cascade(checkpoint, demos, tmp_path):
+    out = tmp_path / "null.onnx"
+    args = ["--checkpoint", str(checkpoint), "--verify", "--data", str(demos), "--out", str(out)]
+    assert load_to_onnx_cli().run([*args, "--null-parent-latents", "--timing-calls", "0"]) == 0
+    record = json.loads(out.with_suffix(".json").read_text())
+    assert record["parent_latents"] is False and record["max_abs_err"] <= TOLERANCE
+    assert OnnxPolicy(out).metadata["parent_latents"] is False
 
 
 def test_cli_quantize_int8_writes_both_models(checkpoint, demos, tmp_path, capsys):

@@ -5,8 +5,7 @@ trains with, instead of the latents of an aggregator that never received a gradi
 import pytest
 import torch
 
-from rcp_modules.deploy.onnx_export import export_onnx, max_abs_error, random_observations
-from rcp_modules.deploy.onnx_policy import OnnxPolicy
+from rcp_modules.deploy.onnx_export import random_observations
 from rcp_modules.train.evaluation import (
     EvalConfig,
     apply_acting_options,
@@ -61,16 +60,6 @@ def test_null_parent_latents_refine_every_level_with_the_null_token():
             assert latents is None and torch.equal(waypoints, unrolled)
             if level + 1 < len(levels):
                 starts, ends, end_is_open = policy.tree.children(level, waypoints, ends)
-
-
-def test_the_onnx_export_keeps_the_null_parent_latents(tmp_path):
-    policy = tiny_policy().eval()
-    policy.parent_latents = False
-    runtime = OnnxPolicy(export_onnx(policy, tmp_path / "null.onnx", 2))
-    assert runtime.metadata["parent_latents"] is False
-    observations = random_observations(policy, 8, torch.Generator().manual_seed(0))
-    errors = max_abs_error(policy, runtime.run, observations, 2, batch_sizes=(1, 8))
-    assert max(errors.values()) <= 1e-4, errors
 
 
 def test_the_acting_option_is_recorded_only_away_from_its_default():
