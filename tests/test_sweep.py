@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from rcp_modules.train.grid import Grid, cells
-from rcp_modules.train.sweep import SWEEPS, SweepRun
+from rcp_modules.train.sweep import SWEEPS, SweepGoal, SweepRun, sweep_markdown
 from tests.test_grid import FakeRecipe
 
 
@@ -100,3 +100,34 @@ def test_the_default_value_reuses_the_report_grids_cells(tmp_path):
     )
     unmasked.run([0], ["act"], log=lambda _: None)
     assert runner.calls[-1][-1] == "+model.overrides.mask_padding=false" and len(runner.calls) == 3
+
+
+def test_the_summary_checks_the_sweeps_goals_on_shared_training_seeds(tmp_path):
+    """Horizon's goals: RCP at 64 within 5 points of RCP at 16, and at least ACT at 64, paired
+    on the same evaluation seeds; final once both points have two training seeds."""
+    runner = FakeRecipe(tmp_path)
+    first = make_sweep(tmp_path, runner).run([0], log=lambda _: None)
+    goals = {g["goal"]: g for g in first["goals"]}
+    assert sorted(goals) == ["RCP at 64 >= ACT at 64", "RCP at 64 >= RCP at 16 - 5%"]
+    assert all(not g["complete"] and g["seeds"] == [0] for g in goals.values())
+    summary = make_sweep(tmp_path, runner).run([0, 1], log=lambda _: None)
+    within, ahead = (
+        {g["goal"]: g for g in summary["goals"]}[name]
+        for name in ("RCP at 64 >= RCP at 16 - 5%", "RCP at 64 >= ACT at 64")
+    )
+    # the fake's RCP solves 5 of 6 at every value, its ACT 3 of 6
+    assert within["measured"] == pytest.approx(5 / 6) and within["target"] == pytest.approx(
+        5 / 6 - 0.05
+    )
+    assert within["holds"] and within["complete"] and within["mean_difference"] == 0
+    assert ahead["baseline"] == pytest.approx(0.5) and ahead["pairs"] == 6
+    assert ahead["mean_difference"] == pytest.approx(2 / 6) and ahead["holds"]
+    markdown = (tmp_path / "docs" / "sweep_horizon.md").read_text()
+    assert "| RCP at 64 >= ACT at 64 | 83.3% | 50.0% | 0, 1 | +33.3% [" in markdown
+
+    behind = replace(SWEEPS["horizon"], values=(16, 64), goals=(SweepGoal("act", 64, "rcp", 16),))
+    run = SweepRun(behind, "sweep_horizon", "Square", tmp_path, "runs", tmp_path / "docs", 3)
+    (goal,) = run.summary()["goals"]
+    assert not goal["holds"] and goal["measured"] == pytest.approx(0.5)
+    assert "| ACT at 64 >= RCP at 16 | 50.0% | 83.3% | 0, 1 |" in sweep_markdown(run.summary())
+    assert "**no**" in sweep_markdown(run.summary())

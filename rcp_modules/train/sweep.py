@@ -23,27 +23,65 @@ from rcp_modules.train.grid import (
     Cell,
     Grid,
     group_cells,
+    paired_differences,
     run_subprocess,
     write_atomic,
 )
 
+MIN_SEEDS = 2
+"""Training seeds a sweep point needs before its goal is final."""
+
+
+@dataclass(frozen=True)
+class SweepGoal:
+    """``policy`` at ``value`` against ``baseline`` at ``baseline_value``: its mean success over
+    the training seeds both have is at least the baseline's plus ``margin`` (negative: within)."""
+
+    policy: str
+    value: Any
+    baseline: str
+    baseline_value: Any
+    margin: float = 0.0
+
+    @property
+    def label(self) -> str:
+        within = f" - {-self.margin:.0%}" if self.margin < 0 else ""
+        return (
+            f"{self.policy.upper()} at {self.value} >= "
+            f"{self.baseline.upper()} at {self.baseline_value}{within}"
+        )
+
 
 @dataclass(frozen=True)
 class Sweep:
-    """A hydra ``key`` swept over ``values`` for ``policies`` (the paper's experiment it mirrors)."""
+    """A hydra ``key`` swept over ``values`` for ``policies`` (the paper's experiment it mirrors),
+    with the ``goals`` its summary checks."""
 
     key: str
     values: tuple[Any, ...]
     policies: tuple[str, ...]
     label: str
+    goals: tuple[SweepGoal, ...] = ()
 
     def override(self, value: Any) -> str:
         return f"{self.key}={value}"
 
 
 SWEEPS = {
-    "horizon": Sweep("model.horizon", (16, 32, 64, 100), ("rcp", "act"), "actions per chunk H"),
-    "demos": Sweep("data.n_demos", (25, 50, 100, 200), ("rcp", "act"), "demos"),
+    "horizon": Sweep(
+        "model.horizon",
+        (16, 32, 64, 100),
+        ("rcp", "act"),
+        "actions per chunk H",
+        (SweepGoal("rcp", 64, "rcp", 16, margin=-0.05), SweepGoal("rcp", 64, "act", 64)),
+    ),
+    "demos": Sweep(
+        "data.n_demos",
+        (25, 50, 100, 200),
+        ("rcp", "act"),
+        "demos",
+        (SweepGoal("rcp", 50, "act", 100),),
+    ),
     "preset": Sweep("model", ("small", "base", "large"), ("rcp",), "RCP preset"),
     "segment_ratio": Sweep("train.segment_ratio", (0.5, 0.8, 1.0), ("rcp",), "segment ratio"),
 }
@@ -119,9 +157,11 @@ class SweepRun:
         return self.summary()
 
     def summary(self) -> dict[str, Any]:
-        rows = []
+        rows, records = [], {}
         for value, grid in self.grids.items():
-            for group in grid.summary()["groups"]:
+            summary = grid.summary()
+            records[value] = [r for r in summary["cells"] if r["task"] == self.task]
+            for group in summary["groups"]:
                 if group["task"] == self.task:
                     rows.append({"value": value, **group})
         return {
@@ -131,6 +171,7 @@ class SweepRun:
             "task": self.task,
             "values": list(self.sweep.values),
             "rows": rows,
+            "goals": sweep_goal_checks(records, self.sweep.goals),
             "grids": {str(v): str(g.summary_path) for v, g in self.grids.items()},
         }
 
@@ -139,6 +180,49 @@ class SweepRun:
         write_atomic(self.summary_path, json.dumps(summary, indent=2) + "\n")
         write_atomic(self.summary_path.with_suffix(".md"), sweep_markdown(summary))
         save_sweep_figure(summary, self.summary_path.with_suffix(".png"))
+
+
+def sweep_goal_checks(
+    records: dict[Any, Sequence[dict[str, Any]]], goals: Sequence[SweepGoal]
+) -> list[dict[str, Any]]:
+    """Each goal on the training seeds both of its points have (``records``: each value's finished
+    cell records): both means, the paired difference on the same evaluation seeds, whether it
+    holds, and ``complete`` once both points have :data:`MIN_SEEDS` seeds."""
+    out = []
+    for goal in goals:
+        sides = {
+            "a": [r for r in records.get(goal.value, []) if r["policy"] == goal.policy],
+            "b": [r for r in records.get(goal.baseline_value, []) if r["policy"] == goal.baseline],
+        }
+        rate = {(side, r["seed"]): r["success_rate"] for side, rs in sides.items() for r in rs}
+        seeds = sorted(
+            {s for side, s in rate if side == "a"} & {s for side, s in rate if side == "b"}
+        )
+        if not seeds:
+            continue
+        measured = sum(rate["a", s] for s in seeds) / len(seeds)
+        baseline = sum(rate["b", s] for s in seeds) / len(seeds)
+        paired = paired_differences(
+            [{**r, "policy": side} for side, rs in sides.items() for r in rs if r["seed"] in seeds],
+            policy="a",
+            baseline="b",
+        )[0]
+        out.append(
+            {
+                "goal": goal.label,
+                "measured": measured,
+                "baseline": baseline,
+                "target": baseline + goal.margin,
+                "seeds": seeds,
+                "pairs": paired["pairs"],
+                "mean_difference": paired["mean_difference"],
+                "ci95_low": paired["ci95_low"],
+                "ci95_high": paired["ci95_high"],
+                "holds": measured >= baseline + goal.margin - 1e-9,
+                "complete": len(seeds) >= MIN_SEEDS,
+            }
+        )
+    return out
 
 
 def sweep_markdown(summary: dict[str, Any]) -> str:
@@ -150,9 +234,26 @@ def sweep_markdown(summary: dict[str, Any]) -> str:
         f"- `{v}`: [{Path(p).parent.name}/{Path(p).name}]({Path(p).parent.name}/{Path(p).name})"
         for v, p in summary["grids"].items()
     )
+    goals = ""
+    if summary.get("goals"):
+        goal_table = markdown_table(
+            ["goal", "measured", "target", "training seeds", "paired difference [95% CI]", "holds"],
+            [
+                [
+                    g["goal"],
+                    f"{g['measured']:.1%}",
+                    f"{g['target']:.1%}",
+                    ", ".join(map(str, g["seeds"])),
+                    f"{g['mean_difference']:+.1%} [{g['ci95_low']:+.2f}, {g['ci95_high']:+.2f}]",
+                    ("yes" if g["holds"] else "**no**") + ("" if g["complete"] else " so far"),
+                ]
+                for g in summary["goals"]
+            ],
+        )
+        goals = f"Goals, on the training seeds both points have:\n\n{goal_table}\n\n"
     return (
         f"# {summary['task']}: success against {summary['label']} (`{summary['key']}`)\n\n"
-        f"{table}\n\nEach value's cells, commands and machines:\n\n{grids}\n"
+        f"{table}\n\n{goals}Each value's cells, commands and machines:\n\n{grids}\n"
     )
 
 
