@@ -88,10 +88,11 @@ def test_apply_acting_options_sets_rcp_and_refuses_act():
 
 def test_segment_mode_only_warns_unless_rcp_acts_with_null_latents(recwarn):
     with pytest.warns(UserWarning, match=r"eval\.parent_latents=false gives them the null token"):
-        check_acting_options("rcp", 1.0, EvalConfig())
-    check_acting_options("rcp", 1.0, EvalConfig(parent_latents=False))
-    check_acting_options("rcp", 0.8, EvalConfig())
-    check_acting_options("act", 1.0, EvalConfig())
+        check_acting_options("rcp", EvalConfig(), segment_ratio=1.0)
+    check_acting_options("rcp", EvalConfig(parent_latents=False), segment_ratio=1.0)
+    check_acting_options("rcp", EvalConfig(), segment_ratio=0.8)
+    check_acting_options("rcp", EvalConfig())
+    check_acting_options("act", EvalConfig(), segment_ratio=1.0)
     assert not recwarn.list
     with pytest.raises(ValueError, match=r"not 'act'"):
-        check_acting_options("act", 0.8, EvalConfig(parent_latents=False))
+        check_acting_options("act", EvalConfig(parent_latents=False))

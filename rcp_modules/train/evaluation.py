@@ -228,9 +228,12 @@ def _make_actor(
     )
 
 
-def check_acting_options(policy: str, segment_ratio: float, config: EvalConfig) -> None:
-    """Before training: raise on an acting option the ``policy`` kind (``rcp``, ``act``) does
-    not have; warn when RCP would act with the latents of an aggregator it never trains."""
+def check_acting_options(
+    policy: str, config: EvalConfig, segment_ratio: float | None = None
+) -> None:
+    """Raise on an acting option the ``policy`` kind (``rcp``, ``act``) does not have; given the
+    run's ``segment_ratio`` (before training), warn when RCP would act with the latents of an
+    aggregator it never trains."""
     if not config.parent_latents and policy != "rcp":
         raise ValueError(f"eval.parent_latents=false is an option of RCP policies, not {policy!r}")
     if policy == "rcp" and segment_ratio == 1.0 and config.parent_latents:
@@ -244,8 +247,9 @@ def check_acting_options(policy: str, segment_ratio: float, config: EvalConfig) 
 
 def apply_acting_options(policy: nn.Module, config: EvalConfig) -> nn.Module:
     """Set ``config``'s acting options on ``policy`` (before acting or exporting it)."""
-    kind = "rcp" if hasattr(policy, "parent_latents") else type(policy).__name__
-    check_acting_options(kind, 0.0, config)
+    check_acting_options(
+        "rcp" if hasattr(policy, "parent_latents") else type(policy).__name__, config
+    )
     if hasattr(policy, "parent_latents"):
         policy.parent_latents = config.parent_latents
     return policy

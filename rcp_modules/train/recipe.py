@@ -345,7 +345,7 @@ def run(
     model_cfg = model_config(cfg)
     if eval_cfg.backend == "onnx" and model_cfg.policy != "rcp":
         raise ValueError(f"eval.backend='onnx' exports RCP policies only, not {model_cfg.policy!r}")
-    check_acting_options(model_cfg.policy, train_cfg.segment_ratio, eval_cfg)
+    check_acting_options(model_cfg.policy, eval_cfg, train_cfg.segment_ratio)
     random.seed(cfg.seed)
     np.random.seed(cfg.seed)
     torch.manual_seed(cfg.seed)
