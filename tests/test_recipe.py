@@ -111,6 +111,34 @@ def test_tiny_end_to_end_run_writes_all_outputs(tmp_path):
     assert steps[0] == 2 and steps[-1] == 8  # the stopped run's rows are kept
 
 
+def test_segment_mode_only_acts_and_exports_with_null_parent_latents(tmp_path):
+    """``train.segment_ratio=1.0 eval.parent_latents=false``: the exported graph's cascade gives
+    every level the null latent, its parity holds, and the record says how the run acted; ACT
+    refuses the option before it trains."""
+    run_dir = tmp_path / "null"
+    command = recipe_command(
+        tmp_path,
+        run_dir,
+        *SHORT_RUN,
+        "train.segment_ratio=1.0",
+        "eval.parent_latents=false",
+        "eval.backend=onnx",
+        "eval.episodes=1",
+    )
+    done = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "aggregator gets no gradient" not in done.stderr
+    results = json.loads((run_dir / "results.json").read_text())
+    assert results["evaluation"]["parent_latents"] is False
+    assert results["onnx"]["max_abs_err"] <= 1e-4
+    assert json.loads((run_dir / "policy.json").read_text())["parent_latents"] is False
+    act = recipe_command(tmp_path, tmp_path / "act", "eval.parent_latents=false", recipe="bc_act")
+    done = subprocess.run(act, capture_output=True, text=True, timeout=600)
+    assert done.returncode != 0
+    assert "eval.parent_latents=false is an option of RCP policies, not 'act'" in done.stderr
+    assert not (tmp_path / "act" / "checkpoint.pt").exists()
+
+
 def test_onnx_int8_evaluation(tmp_path):
     """eval.quantize=int8: the run writes both graphs and acts with the int8 one."""
     run_dir = tmp_path / "run"
