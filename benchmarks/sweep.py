@@ -17,7 +17,6 @@ so the sweep's default value) is reused from it, not trained again.
 from __future__ import annotations
 
 import argparse
-from dataclasses import replace
 from pathlib import Path
 
 from rcp_modules.data.collect import EVAL_SEED_OFFSET, TUNING_SEED_OFFSET
@@ -51,13 +50,13 @@ def main() -> None:
     )
     parser.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
     args = parser.parse_args()
-    sweep = SWEEPS[args.sweep]
+    sweep, values = SWEEPS[args.sweep], None
     if args.values:
         known = {str(v): v for v in sweep.values}
         unknown = [v for v in args.values if v not in known]
         if unknown:
             parser.error(f"--values {unknown}: the {args.sweep} sweep has {list(known)}")
-        sweep = replace(sweep, values=tuple(known[v] for v in args.values))
+        values = [known[v] for v in args.values]
     suffix = "" if args.eval_seeds == "report" else f"_{args.eval_seeds}"
     name = args.name or f"sweep_{args.sweep}_{args.task}{suffix}"
     reuse_from = None
@@ -82,7 +81,7 @@ def main() -> None:
         threads=args.threads,
         reuse_from=reuse_from,
     )
-    todo = run.cells(args.seeds, args.policies)
+    todo = run.cells(args.seeds, args.policies, values)
     if args.dry_run:
         for value, cell in todo:
             grid = run.grids[value]
@@ -90,7 +89,7 @@ def main() -> None:
             state = "to run" if record is None else f"finished: {record['run_dir']}"
             print(f"{sweep.override(value)} {cell.name} ({state}): {grid.command(cell)}")
         return
-    summary = run.run(args.seeds, args.policies, log=lambda line: print(line, flush=True))
+    summary = run.run(args.seeds, args.policies, values, log=lambda line: print(line, flush=True))
     print(f"wrote {run.summary_path} (.md, .png): {len(summary['rows'])} rows")
 
 

@@ -131,3 +131,16 @@ def test_the_summary_checks_the_sweeps_goals_on_shared_training_seeds(tmp_path):
     assert not goal["holds"] and goal["measured"] == pytest.approx(0.5)
     assert "| ACT at 64 >= RCP at 16 | 50.0% | 83.3% | 0, 1 |" in sweep_markdown(run.summary())
     assert "**no**" in sweep_markdown(run.summary())
+
+
+def test_a_subset_of_values_runs_only_those_and_the_summary_keeps_the_others(tmp_path):
+    runner = FakeRecipe(tmp_path)
+    make_sweep(tmp_path, runner).run([0], values=[64], log=lambda _: None)
+    assert [a[-1] for a in runner.calls] == ["model.horizon=64", "model.horizon=64"]
+    summary = make_sweep(tmp_path, runner).run([0], values=[16], log=lambda _: None)
+    assert {(r["value"], r["policy"]) for r in summary["rows"]} == {
+        (16, "rcp"), (16, "act"), (64, "rcp"), (64, "act"),
+    }  # fmt: skip
+    assert len(runner.calls) == 4 and len(summary["goals"]) == 2
+    with pytest.raises(ValueError, match=r"has \[16, 64\], not \[32\]"):
+        make_sweep(tmp_path, runner).cells([0], values=[32])

@@ -124,19 +124,28 @@ class SweepRun:
         }
 
     def cells(
-        self, seeds: Sequence[int], policies: Sequence[str] | None = None
+        self,
+        seeds: Sequence[int],
+        policies: Sequence[str] | None = None,
+        values: Sequence[Any] | None = None,
     ) -> list[tuple[Any, Cell]]:
-        """``(value, cell)`` seed-major, so that every value has a first seed before any a second."""
+        """``(value, cell)`` seed-major, so that every value has a first seed before any a second;
+        ``values``: a subset of the sweep's (the summary keeps every value's finished cells)."""
         policies = policies or self.sweep.policies
         unknown = sorted(set(policies) - set(self.sweep.policies))
         if unknown:
             raise ValueError(
                 f"the {self.name} sweep runs {list(self.sweep.policies)}, not {unknown}"
             )
+        values = self.sweep.values if values is None else values
+        outside = [v for v in values if v not in self.sweep.values]
+        if outside:
+            raise ValueError(f"the {self.name} sweep has {list(self.sweep.values)}, not {outside}")
         return [
             (value, Cell(self.task, policy, seed))
             for seed in seeds
             for value in self.sweep.values
+            if value in values
             for policy in policies
         ]
 
@@ -144,9 +153,10 @@ class SweepRun:
         self,
         seeds: Sequence[int],
         policies: Sequence[str] | None = None,
+        values: Sequence[Any] | None = None,
         log: Callable[[str], None] = print,
     ) -> dict[str, Any]:
-        todo = self.cells(seeds, policies)
+        todo = self.cells(seeds, policies, values)
         for index, (value, cell) in enumerate(todo, 1):
             prefix = f"[{index}/{len(todo)}] {self.sweep.override(value)}"
             # the grid's own lines start with its "[1/1]"
@@ -230,9 +240,11 @@ def sweep_markdown(summary: dict[str, Any]) -> str:
         [summary["key"], "policy", *GROUP_COLUMNS],
         [[r["value"], r["policy"], *group_cells(r)] for r in summary["rows"]],
     )
+    measured = {str(r["value"]) for r in summary["rows"]}
     grids = "\n".join(
         f"- `{v}`: [{Path(p).parent.name}/{Path(p).name}]({Path(p).parent.name}/{Path(p).name})"
         for v, p in summary["grids"].items()
+        if v in measured
     )
     goals = ""
     if summary.get("goals"):
