@@ -15,6 +15,7 @@ from rcp_modules.train.grid import (
     cells,
     evaluation_for,
     goal_checks,
+    paired_between,
     paired_differences,
     recorded_evaluation,
     summarize,
@@ -422,3 +423,19 @@ def test_the_figure_takes_a_record_whose_interval_rounds_below_its_rate(tmp_path
     summary = {"groups": [group], "title": "success", "episodes_per_cell": 50}
     save_success_figure(summary, tmp_path / "success.png")
     assert (tmp_path / "success.png").stat().st_size > 0
+
+
+def test_paired_between_pairs_two_grids_on_shared_training_and_evaluation_seeds():
+    def record(seed, success, eval_seeds=(1, 2, 3)):
+        return {"task": "Square", "policy": "rcp", "seed": seed, "eval_seeds": list(eval_seeds),
+                "success": success}  # fmt: skip
+
+    null = [record(0, [True, False, True]), record(1, [False, False, True]), record(2, [True] * 3)]
+    latents = [record(0, [True, True, True]), record(1, [True, False, False], (3, 2, 1))]
+    paired = paired_between(null, latents)  # training seed 2 has no partner
+    assert paired["training_seeds"] == [0, 1] and paired["pairs"] == 6
+    # seed 0: episode 2 only with latents; seed 1 pairs by evaluation seed, not by position
+    # (by position episodes 1 and 3 would differ), so its three episodes agree
+    assert (paired["a_only"], paired["b_only"]) == (0, 1)
+    assert paired["mean_difference"] == pytest.approx(-1 / 6)
+    assert paired_between(null[2:], latents) is None

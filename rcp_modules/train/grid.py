@@ -573,6 +573,23 @@ def paired_differences(
     return out
 
 
+def paired_between(
+    records: Sequence[dict[str, Any]], baseline: Sequence[dict[str, Any]]
+) -> dict[str, Any] | None:
+    """:func:`paired_differences` of two sets of one task's records (e.g. one policy at two sweep
+    values, or one checkpoint acting two ways), on the training and evaluation seeds both have;
+    ``None`` when they share no training seed. ``a_only``/``b_only``: episodes only one solved."""
+    seeds = {r["seed"] for r in records} & {r["seed"] for r in baseline}
+    relabelled = [
+        {**r, "policy": side}
+        for side, group in (("a", records), ("b", baseline))
+        for r in group
+        if r["seed"] in seeds
+    ]
+    paired = paired_differences(relabelled, policy="a", baseline="b")
+    return paired[0] if paired else None
+
+
 def goal_checks(
     records: Sequence[dict[str, Any]],
     targets: dict[str, float],

@@ -23,7 +23,7 @@ from rcp_modules.train.grid import (
     Cell,
     Grid,
     group_cells,
-    paired_differences,
+    paired_between,
     run_subprocess,
     write_atomic,
 )
@@ -200,23 +200,18 @@ def sweep_goal_checks(
     holds, and ``complete`` once both points have :data:`MIN_SEEDS` seeds."""
     out = []
     for goal in goals:
-        sides = {
-            "a": [r for r in records.get(goal.value, []) if r["policy"] == goal.policy],
-            "b": [r for r in records.get(goal.baseline_value, []) if r["policy"] == goal.baseline],
+        mine = {r["seed"]: r for r in records.get(goal.value, []) if r["policy"] == goal.policy}
+        theirs = {
+            r["seed"]: r
+            for r in records.get(goal.baseline_value, [])
+            if r["policy"] == goal.baseline
         }
-        rate = {(side, r["seed"]): r["success_rate"] for side, rs in sides.items() for r in rs}
-        seeds = sorted(
-            {s for side, s in rate if side == "a"} & {s for side, s in rate if side == "b"}
-        )
-        if not seeds:
+        paired = paired_between(list(mine.values()), list(theirs.values()))
+        if paired is None:
             continue
-        measured = sum(rate["a", s] for s in seeds) / len(seeds)
-        baseline = sum(rate["b", s] for s in seeds) / len(seeds)
-        paired = paired_differences(
-            [{**r, "policy": side} for side, rs in sides.items() for r in rs if r["seed"] in seeds],
-            policy="a",
-            baseline="b",
-        )[0]
+        seeds = paired["training_seeds"]
+        measured = sum(mine[s]["success_rate"] for s in seeds) / len(seeds)
+        baseline = sum(theirs[s]["success_rate"] for s in seeds) / len(seeds)
         out.append(
             {
                 "goal": goal.label,

@@ -1,0 +1,45 @@
+"""Paired difference of two success grids' cells: the same task, policy and training seed, the
+same evaluation seeds, one pair per episode (e.g. one checkpoint acting two ways).
+
+    python benchmarks/paired.py docs/results/parent_latents/square_rcp_null_latents.json \
+        docs/results/success.json
+
+Prints, per task and policy both summaries have, the first grid's pooled success minus the
+second's, a normal-approximation 95% interval over the pairs, and the episodes only one solved.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from rcp_modules.train.grid import paired_between
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("summary", type=Path, help="a grid's summary .json (the first side)")
+    parser.add_argument("baseline", type=Path, help="the grid's summary .json it is compared with")
+    args = parser.parse_args()
+    cells = [json.loads(path.read_text())["cells"] for path in (args.summary, args.baseline)]
+    print(
+        f"| task | policy | training seeds | pairs | {args.summary.stem} - {args.baseline.stem} "
+        "| 95% CI | only the first | only the second |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    for task, policy in sorted({(r["task"], r["policy"]) for r in cells[0]}):
+        sides = [[r for r in c if (r["task"], r["policy"]) == (task, policy)] for c in cells]
+        paired = paired_between(*sides)
+        if paired is None:
+            continue
+        print(
+            f"| {task} | {policy} | {', '.join(map(str, paired['training_seeds']))} | "
+            f"{paired['pairs']} | {paired['mean_difference']:+.1%} | "
+            f"[{paired['ci95_low']:+.2f}, {paired['ci95_high']:+.2f}] | {paired['a_only']} | "
+            f"{paired['b_only']} |"
+        )
+
+
+if __name__ == "__main__":
+    main()
