@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from rcp_modules.train.grid import Grid, cells
-from rcp_modules.train.sweep import SWEEPS, SweepGoal, SweepRun, sweep_markdown
+from rcp_modules.train.sweep import SWEEPS, SweepGoal, SweepRun, default_value, sweep_markdown
 from tests.test_grid import FakeRecipe
 
 
@@ -144,3 +144,43 @@ def test_a_subset_of_values_runs_only_those_and_the_summary_keeps_the_others(tmp
     assert len(runner.calls) == 4 and len(summary["goals"]) == 2
     with pytest.raises(ValueError, match=r"has \[16, 64\], not \[32\]"):
         make_sweep(tmp_path, runner).cells([0], values=[32])
+
+
+def test_each_sweeps_default_is_the_recipes_own_value():
+    defaults = {name: default_value(sweep, "Square") for name, sweep in SWEEPS.items()}
+    assert defaults == {"horizon": 16, "demos": 100, "preset": "small", "segment_ratio": 0.8}
+    assert default_value(replace(SWEEPS["horizon"], values=(32, 64)), "Square") is None
+
+
+class WorseAt64(FakeRecipe):
+    """The fake recipe, but every cell at ``model.horizon=64`` also fails its first episode."""
+
+    def __call__(self, argv, log, cwd, threads):
+        status = super().__call__(argv, log, cwd, threads)
+        if status == 0 and "model.horizon=64" in argv:
+            run_dir = Path(cwd) / next(a for a in argv if a.startswith("hydra.run.dir="))[14:]
+            results = json.loads((run_dir / "results.json").read_text())
+            results["episodes"]["success"][0] = False
+            results["success_rate"] = sum(results["episodes"]["success"]) / 3
+            (run_dir / "results.json").write_text(json.dumps(results))
+        return status
+
+
+def test_each_row_is_paired_with_its_policy_at_the_default_value(tmp_path):
+    summary = make_sweep(tmp_path, WorseAt64(tmp_path)).run([0, 1], log=lambda _: None)
+    assert summary["default"] == 16
+    rows = {(r["value"], r["policy"]): r for r in summary["rows"]}
+    assert rows[16, "rcp"]["vs_default"] is None
+    for policy in ("rcp", "act"):
+        paired = rows[64, policy]["vs_default"]  # episode 7 lost at both training seeds
+        assert paired["pairs"] == 6 and paired["training_seeds"] == [0, 1]
+        assert paired["mean_difference"] == pytest.approx(-2 / 6)
+        assert paired["ci95_low"] < paired["mean_difference"] < paired["ci95_high"]
+    markdown = (tmp_path / "docs" / "sweep_horizon.md").read_text()
+    assert "paired vs 16 [95% CI]" in markdown and "(default)" in markdown
+    assert "| 64 | rcp | 50% |" in markdown and "-33.3% [" in markdown
+
+    no_default = make_sweep(tmp_path, WorseAt64(tmp_path), values=(32, 64), run_name="other")
+    summary = no_default.run([0], ["rcp"], log=lambda _: None)
+    assert summary["default"] is None and summary["rows"][0]["vs_default"] is None
+    assert "paired vs" not in (tmp_path / "docs" / "other.md").read_text()

@@ -6,7 +6,8 @@ its own run directories and summary (``DOCS/NAME/VALUE.json``), so a sweep resum
 does. A value whose cells train and act as the report grid's (the recipe's default, e.g.
 ``model.horizon=16``) reuses that grid's finished cells (``reuse_from``). After every cell the
 sweep's own summary (``DOCS/NAME.json``, ``.md``, ``.png``) is rewritten: per value and policy
-the mean success over seeds, each seed's, a pooled Wilson interval and the mean train time.
+the mean success over seeds, each seed's, a pooled Wilson interval, the mean train time and the
+paired difference from the same policy at the recipe's default value.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from rcp_modules.train.grid import (
     GROUP_COLUMNS,
     Cell,
     Grid,
+    architecture_for,
     group_cells,
     paired_between,
     run_subprocess,
@@ -87,6 +89,21 @@ SWEEPS = {
 }
 
 
+def default_value(sweep: Sweep, task: str) -> Any | None:
+    """The value of ``sweep`` whose command trains exactly as the recipe's own on ``task`` (the
+    architecture resolved, so ``model.horizon=16`` is the small preset's 16), if it has one."""
+    policy, plain = sweep.policies[0], [f"env={task}"]
+    default = architecture_for(policy, plain)
+    return next(
+        (
+            v
+            for v in sweep.values
+            if architecture_for(policy, [*plain, sweep.override(v)]) == default
+        ),
+        None,
+    )
+
+
 class SweepRun:
     """The grids of one sweep on one task, under ``out_dir/NAME/VALUE`` and ``docs_dir/NAME/``."""
 
@@ -106,6 +123,7 @@ class SweepRun:
         reuse_from: Grid | None = None,
     ) -> None:
         self.sweep, self.name, self.task = sweep, name, task
+        self.default = default_value(sweep, task)
         self.summary_path = Path(docs_dir) / f"{name}.json"
         self.grids = {
             value: Grid(
@@ -174,16 +192,35 @@ class SweepRun:
             for group in summary["groups"]:
                 if group["task"] == self.task:
                     rows.append({"value": value, **group})
+        for row in rows:
+            row["vs_default"] = self.paired_with_default(records, row["value"], row["policy"])
         return {
             "sweep": self.name,
             "key": self.sweep.key,
             "label": self.sweep.label,
             "task": self.task,
             "values": list(self.sweep.values),
+            "default": self.default,
             "rows": rows,
             "goals": sweep_goal_checks(records, self.sweep.goals),
             "grids": {str(v): str(g.summary_path) for v, g in self.grids.items()},
         }
+
+    def paired_with_default(
+        self, records: dict[Any, Sequence[dict[str, Any]]], value: Any, policy: str
+    ) -> dict[str, Any] | None:
+        """``policy`` at ``value`` minus ``policy`` at the default value, paired on the training
+        and evaluation seeds both have; ``None`` at the default itself or with no shared seed."""
+        if self.default is None or value == self.default:
+            return None
+        mine, theirs = (
+            [r for r in records.get(v, []) if r["policy"] == policy] for v in (value, self.default)
+        )
+        paired = paired_between(mine, theirs)
+        if paired is None:
+            return None
+        keys = ("training_seeds", "pairs", "mean_difference", "ci95_low", "ci95_high")
+        return {k: paired[k] for k in keys}
 
     def write_summary(self) -> None:
         summary = self.summary()
@@ -230,10 +267,30 @@ def sweep_goal_checks(
     return out
 
 
+def vs_default_cell(row: dict[str, Any], default: Any) -> str:
+    """A row's paired difference from its policy at the default value, for a markdown table."""
+    if row["value"] == default:
+        return "(default)"
+    paired = row.get("vs_default")
+    if paired is None:
+        return ""
+    seeds = ", ".join(map(str, paired["training_seeds"]))
+    return (
+        f"{paired['mean_difference']:+.1%} [{paired['ci95_low']:+.2f}, "
+        f"{paired['ci95_high']:+.2f}] (seeds {seeds})"
+    )
+
+
 def sweep_markdown(summary: dict[str, Any]) -> str:
+    default = summary.get("default")
+    paired = [] if default is None else [f"paired vs {default} [95% CI]"]
     table = markdown_table(
-        [summary["key"], "policy", *GROUP_COLUMNS],
-        [[r["value"], r["policy"], *group_cells(r)] for r in summary["rows"]],
+        [summary["key"], "policy", *GROUP_COLUMNS, *paired],
+        [
+            [r["value"], r["policy"], *group_cells(r)]
+            + ([] if default is None else [vs_default_cell(r, default)])
+            for r in summary["rows"]
+        ],
     )
     measured = {str(r["value"]) for r in summary["rows"]}
     grids = "\n".join(
@@ -258,9 +315,16 @@ def sweep_markdown(summary: dict[str, Any]) -> str:
             ],
         )
         goals = f"Goals, on the training seeds both points have:\n\n{goal_table}\n\n"
+    note = (
+        ""
+        if default is None
+        else f"Paired: the same policy at {summary['key']}={default} (the recipe's default) on the "
+        "training and evaluation seeds both have, one pair per episode; normal-approximation "
+        "interval.\n\n"
+    )
     return (
         f"# {summary['task']}: success against {summary['label']} (`{summary['key']}`)\n\n"
-        f"{table}\n\n{goals}Each value's cells, commands and machines:\n\n{grids}\n"
+        f"{table}\n\n{note}{goals}Each value's cells, commands and machines:\n\n{grids}\n"
     )
 
 
