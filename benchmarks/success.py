@@ -66,7 +66,7 @@ def main() -> None:
         episodes=args.episodes,
         seed_offset=SEED_OFFSETS[args.eval_seeds],
         overrides=args.overrides,
-        title=f"RCP vs ACT ({name})",
+        title=f"{' vs '.join(p.upper() for p in args.policies)} ({name})",
         threads=args.threads,
         checkpoints_from=args.out / args.checkpoints_from if args.checkpoints_from else None,
         targets=RCP_TARGETS if report else None,

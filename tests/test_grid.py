@@ -412,6 +412,12 @@ def test_goals_compare_rcp_with_its_targets_and_with_act_on_shared_seeds():
     )
     assert "| Stack | RCP >= 98% | 97.0% | 98.0% | 0, 1 | no (so far) |" in grid
     assert "failed: 1000048, 1000049;" in grid and "failed: none;" in grid
+    assert "Paired differences" not in grid  # no task has both policies' cells
+    both = summary_markdown(
+        {"title": "t", "machines": [], "episodes_per_cell": 50, "eval_seed_offset": 1,
+         "groups": [], "paired": paired_differences(records), "cells": []}
+    )  # fmt: skip
+    assert "Paired differences" in both and "| Stack | 0 | 50 | -2.0% |" in both
 
 
 def test_the_figure_takes_a_record_whose_interval_rounds_below_its_rate(tmp_path):

@@ -679,6 +679,12 @@ def summary_markdown(summary: dict[str, Any]) -> str:
             for p in summary["paired"]
         ],
     )
+    paired = (
+        "Paired differences: the same evaluation seeds of the same training seed, one pair per "
+        f"episode; the interval is the normal approximation over the pairs.\n\n{paired}\n\n"
+        if summary["paired"]
+        else ""
+    )
     goals = ""
     if "goals" in summary:
         rows = [
@@ -719,9 +725,7 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         f"on the seeds from {first:,}; every cell is one run of the recipe's command below "
         f"(`python benchmarks/success.py` reruns the missing ones).\n\n"
         f"{table}\n\n"
-        "Paired differences: the same evaluation seeds of the same training seed, one pair per "
-        "episode; the interval is the normal approximation over the pairs.\n\n"
-        f"{paired}\n\n"
+        f"{paired}"
         f"{goals}"
         f"{outdated}"
         f"Commands:\n\n{commands}\n"
