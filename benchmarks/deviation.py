@@ -26,6 +26,7 @@ from rcp_modules.benchmarking import machine
 from rcp_modules.data.buffer import load_windows
 from rcp_modules.keys import ANCHOR_NAME
 from rcp_modules.train.deviation import deviation
+from rcp_modules.train.evaluation import ensemble_decay
 from rcp_modules.train.recipe import demo_file, observation_names, policy_kind
 from rcp_modules.train.trainer import load_policy, make_actor
 
@@ -55,7 +56,8 @@ def main() -> None:
         keys = list(dict.fromkeys([*state, *cameras, ANCHOR_NAME]))
         windows = load_windows(demo_file(cfg), policy.horizon, "valid", keys, cfg.env.action_space)
         with torch.inference_mode():
-            result = deviation(make_actor(policy), windows, cfg.eval.decay, args.bins)
+            decay = ensemble_decay(cfg.eval.get("decay"), policy.horizon)
+            result = deviation(make_actor(policy), windows, decay, args.bins)
         name = path.parent.name
         kind = policy_kind(cfg)
         rows.append(

@@ -40,7 +40,7 @@ def main() -> None:
         make_actor(policy),
         evaluation.execution,
         policy.horizon,
-        evaluation.decay,
+        evaluation.decay_for(policy.horizon),
         evaluation.replan_every,
     )
     env = RobosuiteEnv(**env_kwargs(cfg, evaluation=True))

@@ -48,6 +48,18 @@ def test_weights_favour_the_oldest():
     assert (w[:-1] > w[1:]).all()
 
 
+def test_the_default_decay_keeps_the_newest_predictions_weight_for_every_horizon():
+    from rcp_modules.train.evaluation import DECAY_TIMES_HORIZON, EvalConfig, ensemble_decay
+
+    assert ensemble_decay(None, 16) == 0.1  # exactly: the report grid's records say 0.1
+    assert (ensemble_decay(None, 64), ensemble_decay(None, 100)) == (0.025, 0.016)
+    assert ensemble_decay(0.3, 64) == 0.3 and EvalConfig(decay=0.0).decay_for(64) == 0.0
+    for horizon in (16, 32, 64, 100):  # the ensemble's weights span e^-1.6 for every H
+        assert EvalConfig().decay_for(horizon) * horizon == pytest.approx(DECAY_TIMES_HORIZON)
+    with pytest.raises(ValueError, match=r"eval\.decay must be null or >= 0"):
+        EvalConfig(decay=-0.1)
+
+
 def test_reset_on_is_init_per_env():
     actor = TemporalEnsembleActor(ScriptedChunks(4), decay=0.0)
     obs = torch.tensor([[0.0], [100.0]])

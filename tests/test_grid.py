@@ -61,11 +61,12 @@ class FakeRecipe:
             return 1
         seed = int(next(a for a in argv if a.startswith("seed=")).split("=")[1])
         success = [True, seed % 2 == 0, "rcp" in argv[0]]
-        training = training_for("rcp" if "rcp" in argv[0] else "act", argv[1:])
+        policy = "rcp" if "rcp" in argv[0] else "act"
+        training = training_for(policy, argv[1:])
         if self.steps is not None:
             training = {**training, "train": {**training["train"], "steps": self.steps}}
         results = {
-            "evaluation": self.evaluation or evaluation_for(argv),
+            "evaluation": self.evaluation or evaluation_for(argv[1:], policy),
             "training": training,
             "success_rate": sum(success) / 3,
             "n_episodes": 3,
@@ -187,6 +188,21 @@ def test_a_cell_evaluated_with_another_default_is_evaluated_again(tmp_path):
     }
     chosen = evaluation_for(["eval.decay=0.5", "train.lr=1e-4", "eval.execution=receding"])
     assert (chosen["decay"], chosen["execution"]) == (0.5, "receding")
+
+
+def test_the_decay_is_resolved_for_each_runs_chunk_length():
+    """``eval.decay=null`` records ``1.6 / H``: 0.1 at the default H = 16, as the report grid's
+    records say, so none of them is evaluated again; another H acts (and records) otherwise."""
+    report = {"execution": "ensemble", "decay": 0.1, "replan_every": 8}
+    assert evaluation_for() == report and evaluation_for(["model=base"], "rcp") == report
+    assert evaluation_for(["env=Square"], "act") == report
+    for policy in ("rcp", "act"):
+        assert evaluation_for(["model.horizon=64"], policy)["decay"] == 0.025
+        assert evaluation_for(["model.horizon=100"], policy)["decay"] == 0.016
+    assert evaluation_for(["model=large"])["decay"] == 0.025  # large is a depth-3 tree, H = 64
+    assert evaluation_for(["model.horizon=64", "eval.decay=0.1"])["decay"] == 0.1
+    saved = json.loads((ROOT / "docs" / "results" / "success.json").read_text())
+    assert all(recorded_evaluation(r) == report for r in saved["cells"])
 
 
 def test_a_cell_trained_with_another_default_is_trained_again(tmp_path):

@@ -80,6 +80,7 @@ def test_tiny_end_to_end_run_writes_all_outputs(tmp_path):
     ):  # fmt: skip
         assert key in results, key
     assert results["n_episodes"] == 2 and results["train_steps"] == 6
+    assert results["evaluation"]["decay"] == 0.1  # eval.decay=null: 1.6 / H at H = 16
     assert all(seed >= 1_000_000 for seed in results["episodes"]["seeds"])
     assert "success" in done.stdout and str(run_dir) in done.stdout
     header = (run_dir / "metrics.csv").read_text().splitlines()[0].split(",")

@@ -153,12 +153,24 @@ def run_episodes(
     return successes, lengths
 
 
+DECAY_TIMES_HORIZON = 1.6
+"""The temporal-ensembling decay ``m`` times the chunk's length ``H`` when ``eval.decay`` is not
+given: ``m = 0.1`` at ``H = 16`` (chosen on Stack's tuning seeds), and for any ``H`` the newest of
+the ``H`` predictions for a step weighs ``e^-1.6`` of the oldest (chosen on Square's tuning seeds
+at ``H = 64``; docs/results.md)."""
+
+
+def ensemble_decay(decay: float | None, horizon: int) -> float:
+    """``decay`` if given, else :data:`DECAY_TIMES_HORIZON` ``/ horizon`` (rounded to 6 places)."""
+    return decay if decay is not None else round(DECAY_TIMES_HORIZON / horizon, 6)
+
+
 @dataclass
 class EvalConfig:
     episodes: int = 50
     seed_offset: int = EVAL_SEED_OFFSET
     execution: str = "ensemble"
-    decay: float = 0.01
+    decay: float | None = None  # None: DECAY_TIMES_HORIZON / H (ensemble_decay)
     replan_every: int = 8
     workers: int = 1
     video: bool = False
@@ -186,10 +198,16 @@ class EvalConfig:
             )
         if self.execution not in EXECUTIONS:
             raise ValueError(f"eval.execution must be one of {EXECUTIONS}, got {self.execution!r}")
+        if self.decay is not None and self.decay < 0:
+            raise ValueError(f"eval.decay must be null or >= 0, got {self.decay}")
 
     @property
     def seeds(self) -> list[int]:
         return [self.seed_offset + i for i in range(self.episodes)]
+
+    def decay_for(self, horizon: int) -> float:
+        """The temporal-ensembling decay for chunks of ``horizon`` actions."""
+        return ensemble_decay(self.decay, horizon)
 
 
 EVALUATION_SETTINGS = ("execution", "decay", "replan_every")
@@ -223,8 +241,9 @@ def _make_actor(
         policy.load_state_dict(state_dict)
         apply_acting_options(policy, config)
         chunker = make_actor(policy.eval())
+    horizon = chunker_horizon(chunker)
     return executor(
-        chunker, config.execution, chunker_horizon(chunker), config.decay, config.replan_every
+        chunker, config.execution, horizon, config.decay_for(horizon), config.replan_every
     )
 
 

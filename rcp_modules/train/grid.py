@@ -33,7 +33,7 @@ from omegaconf import DictConfig
 
 from rcp_modules.benchmarking import machine, markdown_table
 from rcp_modules.data.collect import EVAL_SEED_OFFSET
-from rcp_modules.train.evaluation import evaluation_settings, wilson_interval
+from rcp_modules.train.evaluation import ensemble_decay, evaluation_settings, wilson_interval
 from rcp_modules.train.recipe import training_settings
 from rcp_modules.train.trainer import POLICIES
 
@@ -121,11 +121,15 @@ def write_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def evaluation_for(overrides: Sequence[str] = ()) -> dict[str, Any]:
-    """How a recipe run with ``overrides`` acts: the composed ``eval`` config (``bc_act`` keeps
-    ``bc_rcp``'s) with the overrides' ``eval.*`` values."""
-    chosen = tuple(o for o in overrides if o.startswith("eval."))
-    return evaluation_settings(_composed("rcp", chosen).eval)
+def evaluation_for(overrides: Sequence[str] = (), policy: str = "rcp") -> dict[str, Any]:
+    """How ``recipes/bc_<policy>.py`` run with ``overrides`` acts, as the recipe records it: the
+    composed ``eval`` config (``bc_act`` keeps ``bc_rcp``'s) with the decay resolved for the
+    run's chunk length (``eval.decay=null``); ``hydra.*`` overrides are ignored."""
+    from rcp_modules.train.recipe import model_config
+
+    cfg = _recipe_config(policy, overrides)
+    settings = evaluation_settings(cfg.eval)
+    return {**settings, "decay": ensemble_decay(settings["decay"], model_config(cfg).horizon)}
 
 
 def training_for(policy: str, overrides: Sequence[str] = ()) -> dict[str, Any]:
@@ -260,7 +264,6 @@ class Grid:
         self.root, self.out_dir, self.summary_path = Path(root), Path(out_dir), Path(summary_path)
         self.episodes, self.seed_offset = episodes, seed_offset
         self.overrides, self.runner, self.title = list(overrides), runner, title
-        self.evaluation = evaluation_for(self.overrides)  # how this grid's cells act
         self.records: dict[str, dict[str, Any]] = {}
         self.handled: set[str] = set()  # cells this process ran or reused: its records are newest
         if self.summary_path.is_file():
@@ -268,6 +271,10 @@ class Grid:
 
     def run_dir(self, cell: Cell) -> Path:
         return self.out_dir / cell.name
+
+    def evaluation(self, policy: str) -> dict[str, Any]:
+        """How this grid's cells of ``policy`` act (:func:`evaluation_for` its overrides)."""
+        return evaluation_for(self.overrides, policy)
 
     def source_checkpoint(self, cell: Cell) -> Path | None:
         """The trained checkpoint this cell starts from (``checkpoints_from``), if any."""
@@ -339,7 +346,7 @@ class Grid:
         if other is None or (self.root / self.run_dir(cell)).exists():
             return None
         same_seeds = (other.episodes, other.seed_offset) == (self.episodes, self.seed_offset)
-        if not same_seeds or other.evaluation != self.evaluation:
+        if not same_seeds or other.evaluation(cell.policy) != self.evaluation(cell.policy):
             return None
         mine, theirs = (architecture_for(cell.policy, g.argv(cell)[1:]) for g in (self, other))
         if mine != theirs:  # every key, not only the shared ones
@@ -437,7 +444,7 @@ class Grid:
         cell = Cell(record["task"], record["policy"], record["seed"])
         own = record.get("run_dir", str(self.run_dir(cell))) == str(self.run_dir(cell))
         changed = self.changed_training(cell, record) if own else []
-        if recorded_evaluation(record) != self.evaluation:
+        if recorded_evaluation(record) != self.evaluation(cell.policy):
             changed.append("evaluation")
         return changed
 

@@ -9,6 +9,7 @@ import random
 import time
 from collections import defaultdict
 from collections.abc import Collection
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -343,6 +344,7 @@ def run(
             f"eval.episodes={eval_cfg.episodes} is fewer than the {dist.world_size} processes"
         )
     model_cfg = model_config(cfg)
+    eval_cfg = replace(eval_cfg, decay=eval_cfg.decay_for(model_cfg.horizon))  # as recorded
     if eval_cfg.backend == "onnx" and model_cfg.policy != "rcp":
         raise ValueError(f"eval.backend='onnx' exports RCP policies only, not {model_cfg.policy!r}")
     check_acting_options(model_cfg.policy, eval_cfg, train_cfg.segment_ratio)
