@@ -156,8 +156,8 @@ def run_episodes(
 DECAY_TIMES_HORIZON = 1.6
 """The temporal-ensembling decay ``m`` times the chunk's length ``H`` when ``eval.decay`` is not
 given: ``m = 0.1`` at ``H = 16`` (chosen on Stack's tuning seeds), and for any ``H`` the newest of
-the ``H`` predictions for a step weighs ``e^-1.6`` of the oldest (chosen on Square's tuning seeds
-at ``H = 64``; docs/results.md)."""
+the ``H`` predictions for a step weighs about the same share of the oldest, ``e^-m(H-1)``, near
+``e^-1.6`` (chosen on Square's tuning seeds at ``H = 64``; docs/results.md)."""
 
 
 def ensemble_decay(decay: float | None, horizon: int) -> float:
