@@ -213,10 +213,9 @@ class SweepRun:
         and evaluation seeds both have; ``None`` at the default itself or with no shared seed."""
         if self.default is None or value == self.default:
             return None
-        mine, theirs = (
-            [r for r in records.get(v, []) if r["policy"] == policy] for v in (value, self.default)
+        paired = paired_between(
+            records_of(records, value, policy), records_of(records, self.default, policy)
         )
-        paired = paired_between(mine, theirs)
         if paired is None:
             return None
         keys = ("training_seeds", "pairs", "mean_difference", "ci95_low", "ci95_high")
@@ -229,6 +228,13 @@ class SweepRun:
         save_sweep_figure(summary, self.summary_path.with_suffix(".png"))
 
 
+def records_of(
+    records: dict[Any, Sequence[dict[str, Any]]], value: Any, policy: str
+) -> list[dict[str, Any]]:
+    """``policy``'s finished cell records at ``value``."""
+    return [r for r in records.get(value, []) if r["policy"] == policy]
+
+
 def sweep_goal_checks(
     records: dict[Any, Sequence[dict[str, Any]]], goals: Sequence[SweepGoal]
 ) -> list[dict[str, Any]]:
@@ -237,12 +243,8 @@ def sweep_goal_checks(
     holds, and ``complete`` once both points have :data:`MIN_SEEDS` seeds."""
     out = []
     for goal in goals:
-        mine = {r["seed"]: r for r in records.get(goal.value, []) if r["policy"] == goal.policy}
-        theirs = {
-            r["seed"]: r
-            for r in records.get(goal.baseline_value, [])
-            if r["policy"] == goal.baseline
-        }
+        mine = {r["seed"]: r for r in records_of(records, goal.value, goal.policy)}
+        theirs = {r["seed"]: r for r in records_of(records, goal.baseline_value, goal.baseline)}
         paired = paired_between(list(mine.values()), list(theirs.values()))
         if paired is None:
             continue
