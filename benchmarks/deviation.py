@@ -10,7 +10,8 @@ split as its training; no simulator) and is compared with the expert
 (:mod:`rcp_modules.train.deviation`): the L2 deviation of the arm's action entries executed by
 the run's temporal ensembling, per 5% of episode progress, and of each chunk entry. Writes
 ``OUT.json`` and ``OUT.png`` and prints a table. ``--null-parent-latents`` runs RCP's cascade
-with the null latent at every level (``eval.parent_latents=false``).
+with the null latent at every level (``eval.parent_latents=false``); ``--decay null`` ensembles
+with the recipe's decay now (1.6 / H) instead of the one each run was configured with.
 """
 
 from __future__ import annotations
@@ -43,6 +44,13 @@ def main() -> None:
         action="store_true",
         help="RCP checkpoints act with the null latent at every level (eval.parent_latents=false)",
     )
+    parser.add_argument(
+        "--decay",
+        type=decay_option,
+        default="run",
+        help="temporal-ensembling decay m: 'run' (each run's own eval.decay, the default), "
+        "'null' (the recipe's default now, 1.6 / H) or a number",
+    )
     args = parser.parse_args()
     rows = []
     print("| run | policy | task | demos | executed L2 (mean) | chunk L2, first / last entry |")
@@ -56,7 +64,8 @@ def main() -> None:
         keys = list(dict.fromkeys([*state, *cameras, ANCHOR_NAME]))
         windows = load_windows(demo_file(cfg), policy.horizon, "valid", keys, cfg.env.action_space)
         with torch.inference_mode():
-            decay = ensemble_decay(cfg.eval.get("decay"), policy.horizon)
+            chosen = cfg.eval.get("decay") if args.decay == "run" else args.decay
+            decay = ensemble_decay(chosen, policy.horizon)
             result = deviation(make_actor(policy), windows, decay, args.bins)
         name = path.parent.name
         kind = policy_kind(cfg)
@@ -68,6 +77,7 @@ def main() -> None:
                 "task": cfg.env.name,
                 "seed": cfg.seed,
                 "parent_latents": getattr(policy, "parent_latents", None),
+                "decay": decay,
                 **result.to_dict(),
             }
         )
@@ -80,6 +90,8 @@ def main() -> None:
     command = "python benchmarks/deviation.py " + " ".join(str(p) for p in args.checkpoints)
     if args.null_parent_latents:
         command += " --null-parent-latents"
+    if args.decay != "run":
+        command += f" --decay {'null' if args.decay is None else args.decay}"
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.with_suffix(".json").write_text(
         json.dumps({"machine": header, "command": command, "rows": rows}, indent=2) + "\n"
@@ -88,21 +100,41 @@ def main() -> None:
     print(f"\nwrote {args.out.with_suffix('.json')} and .png")
 
 
+def decay_option(text: str) -> float | str | None:
+    """``--decay``: ``run``, ``null`` (``None``: resolved per horizon) or a decay >= 0."""
+    if text in ("run", "null"):
+        return None if text == "null" else text
+    value = float(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"a decay is >= 0, got {text}")
+    return value
+
+
 def save_figure(rows: list[dict], path: Path) -> None:
-    """Left: executed deviation against episode progress; right: against the chunk entry."""
+    """Left: executed deviation against episode progress; right: against the chunk entry. One
+    colour per task, policy and horizon (its training seeds in the legend); ACT dashed."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, (left, right) = plt.subplots(1, 2, figsize=(9, 3.2))
-    tasks = list(dict.fromkeys(row["task"] for row in rows))
-    for row in rows:
+    series: dict[tuple[str, str, int], list[int]] = {}  # (task, policy, H): its rows' seeds
+    keys = [(row["task"], row["policy"], len(row["by_chunk_step"])) for row in rows]
+    for key, row in zip(keys, rows, strict=True):
+        series.setdefault(key, []).append(row["seed"])
+    labelled = set()
+    for key, row in zip(keys, rows, strict=True):
+        task, policy, horizon = key
+        seeds = ", ".join(map(str, series[key]))
         style = {
-            "color": f"C{tasks.index(row['task'])}",
-            "linestyle": "-" if row["policy"] == "rcp" else "--",
-            "label": f"{row['policy'].upper()}, {row['task']} (seed {row['seed']})",
+            "color": f"C{list(series).index(key)}",
+            "linestyle": "-" if policy == "rcp" else "--",
+            "label": None
+            if key in labelled
+            else f"{policy.upper()}, H={horizon}, {task} ({seeds})",
         }
+        labelled.add(key)
         bins = len(row["by_progress"])
         left.plot([(i + 0.5) / bins for i in range(bins)], row["by_progress"], **style)
         right.plot(range(len(row["by_chunk_step"])), row["by_chunk_step"], **style)
