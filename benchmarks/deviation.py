@@ -27,7 +27,7 @@ from rcp_modules.benchmarking import machine
 from rcp_modules.data.buffer import load_windows
 from rcp_modules.keys import ANCHOR_NAME
 from rcp_modules.train.deviation import deviation
-from rcp_modules.train.evaluation import ensemble_decay
+from rcp_modules.train.evaluation import RUN_DECAY, chosen_decay, decay_argument
 from rcp_modules.train.recipe import demo_file, observation_names, policy_kind
 from rcp_modules.train.trainer import load_policy, make_actor
 
@@ -46,8 +46,8 @@ def main() -> None:
     )
     parser.add_argument(
         "--decay",
-        type=decay_option,
-        default="run",
+        type=decay_argument,
+        default=RUN_DECAY,
         help="temporal-ensembling decay m: 'run' (each run's own eval.decay, the default), "
         "'null' (the recipe's default now, 1.6 / H) or a number",
     )
@@ -64,8 +64,7 @@ def main() -> None:
         keys = list(dict.fromkeys([*state, *cameras, ANCHOR_NAME]))
         windows = load_windows(demo_file(cfg), policy.horizon, "valid", keys, cfg.env.action_space)
         with torch.inference_mode():
-            chosen = cfg.eval.get("decay") if args.decay == "run" else args.decay
-            decay = ensemble_decay(chosen, policy.horizon)
+            decay = chosen_decay(args.decay, cfg.eval.get("decay"), policy.horizon)
             result = deviation(make_actor(policy), windows, decay, args.bins)
         name = path.parent.name
         kind = policy_kind(cfg)
@@ -90,7 +89,7 @@ def main() -> None:
     command = "python benchmarks/deviation.py " + " ".join(str(p) for p in args.checkpoints)
     if args.null_parent_latents:
         command += " --null-parent-latents"
-    if args.decay != "run":
+    if args.decay != RUN_DECAY:
         command += f" --decay {'null' if args.decay is None else args.decay}"
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.with_suffix(".json").write_text(
@@ -98,16 +97,6 @@ def main() -> None:
     )
     save_figure(rows, args.out.with_suffix(".png"))
     print(f"\nwrote {args.out.with_suffix('.json')} and .png")
-
-
-def decay_option(text: str) -> float | str | None:
-    """``--decay``: ``run``, ``null`` (``None``: resolved per horizon) or a decay >= 0."""
-    if text in ("run", "null"):
-        return None if text == "null" else text
-    value = float(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"a decay is >= 0, got {text}")
-    return value
 
 
 def save_figure(rows: list[dict], path: Path) -> None:

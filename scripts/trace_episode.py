@@ -1,7 +1,7 @@
 """Print one evaluation episode of a trained run step by step: where the policy goes and stays.
 
     python scripts/trace_episode.py outputs/success/Stack_rcp_seed0/checkpoint.pt --seed 1000004
-        [--every 20] [--keys robot0_eef_pos cubeA_pos cubeB_pos]
+        [--every 20] [--keys robot0_eef_pos cubeA_pos cubeB_pos] [--decay null]
 
 Runs the checkpoint's policy with the run's execution (temporal ensembling by default) in the
 run's env on one seed, as the recipe's evaluation does, and prints every ``--every``-th step:
@@ -18,7 +18,13 @@ from omegaconf import OmegaConf
 
 from rcp_modules.envs import RobosuiteEnv
 from rcp_modules.keys import ACTION, OBSERVATION
-from rcp_modules.train.evaluation import EvalConfig, executor
+from rcp_modules.train.evaluation import (
+    RUN_DECAY,
+    EvalConfig,
+    chosen_decay,
+    decay_argument,
+    executor,
+)
 from rcp_modules.train.recipe import env_kwargs
 from rcp_modules.train.trainer import load_policy, make_actor
 
@@ -29,6 +35,13 @@ def main() -> None:
     parser.add_argument("--seed", type=int, required=True)
     parser.add_argument("--every", type=int, default=20)
     parser.add_argument("--keys", nargs="+", default=None, help="observations to print")
+    parser.add_argument(
+        "--decay",
+        type=decay_argument,
+        default=RUN_DECAY,
+        help="temporal-ensembling decay m: 'run' (the run's own eval.decay, the default), "
+        "'null' (the recipe's default now, 1.6 / H) or a number",
+    )
     args = parser.parse_args()
     policy, payload = load_policy(args.checkpoint)
     cfg = OmegaConf.create(payload["config"])
@@ -40,7 +53,7 @@ def main() -> None:
         make_actor(policy),
         evaluation.execution,
         policy.horizon,
-        evaluation.decay_for(policy.horizon),
+        chosen_decay(args.decay, evaluation.decay, policy.horizon),
         evaluation.replan_every,
     )
     env = RobosuiteEnv(**env_kwargs(cfg, evaluation=True))

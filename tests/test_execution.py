@@ -60,6 +60,21 @@ def test_the_default_decay_keeps_the_newest_predictions_weight_for_every_horizon
         EvalConfig(decay=-0.1)
 
 
+def test_a_scripts_decay_option_is_the_runs_the_recipes_now_or_a_number():
+    import argparse
+
+    from rcp_modules.train.evaluation import RUN_DECAY, chosen_decay, decay_argument
+
+    run, null, fixed = (decay_argument(t) for t in ("run", "null", "0.05"))
+    assert chosen_decay(run, 0.1, 64) == 0.1  # a run configured before eval.decay=null
+    assert chosen_decay(run, None, 64) == 0.025  # a run configured with null
+    assert chosen_decay(null, 0.1, 64) == 0.025 and chosen_decay(fixed, 0.1, 64) == 0.05
+    assert run == RUN_DECAY
+    for bad in ("-1", "nan", "fast"):
+        with pytest.raises(argparse.ArgumentTypeError, match="'run', 'null' or a decay >= 0"):
+            decay_argument(bad)
+
+
 def test_reset_on_is_init_per_env():
     actor = TemporalEnsembleActor(ScriptedChunks(4), decay=0.0)
     obs = torch.tensor([[0.0], [100.0]])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import math
 import warnings
 from collections.abc import Callable, Sequence
@@ -163,6 +164,30 @@ the ``H`` predictions for a step weighs about the same share of the oldest, ``e^
 def ensemble_decay(decay: float | None, horizon: int) -> float:
     """``decay`` if given, else :data:`DECAY_TIMES_HORIZON` ``/ horizon`` (rounded to 6 places)."""
     return decay if decay is not None else round(DECAY_TIMES_HORIZON / horizon, 6)
+
+
+RUN_DECAY = "run"
+"""A script's ``--decay run``: act at the decay the checkpoint's run was configured with."""
+
+
+def decay_argument(text: str) -> float | str | None:
+    """An argparse ``type`` for a script's ``--decay``: :data:`RUN_DECAY`, ``null`` (``None``:
+    :func:`ensemble_decay` for the policy's horizon) or a decay ``>= 0``."""
+    if text in (RUN_DECAY, "null"):
+        return None if text == "null" else text
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"expected 'run', 'null' or a decay >= 0, got {text!r}")
+    return value
+
+
+def chosen_decay(option: float | str | None, configured: float | None, horizon: int) -> float:
+    """The decay a script acts with: its ``--decay`` (:func:`decay_argument`), where that is
+    :data:`RUN_DECAY` the run's ``configured`` one, resolved for ``horizon``."""
+    return ensemble_decay(configured if option == RUN_DECAY else option, horizon)
 
 
 @dataclass
