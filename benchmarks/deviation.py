@@ -27,7 +27,7 @@ from rcp_modules.benchmarking import machine
 from rcp_modules.data.buffer import load_windows
 from rcp_modules.keys import ANCHOR_NAME
 from rcp_modules.train.deviation import deviation
-from rcp_modules.train.evaluation import RUN_DECAY, chosen_decay, decay_argument
+from rcp_modules.train.evaluation import RUN_DECAY, add_decay_option, chosen_decay
 from rcp_modules.train.recipe import demo_file, observation_names, policy_kind
 from rcp_modules.train.trainer import load_policy, make_actor
 
@@ -44,13 +44,7 @@ def main() -> None:
         action="store_true",
         help="RCP checkpoints act with the null latent at every level (eval.parent_latents=false)",
     )
-    parser.add_argument(
-        "--decay",
-        type=decay_argument,
-        default=RUN_DECAY,
-        help="temporal-ensembling decay m: 'run' (each run's own eval.decay, the default), "
-        "'null' (the recipe's default now, 1.6 / H) or a number",
-    )
+    add_decay_option(parser)
     args = parser.parse_args()
     rows = []
     print("| run | policy | task | demos | executed L2 (mean) | chunk L2, first / last entry |")

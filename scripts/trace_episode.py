@@ -18,13 +18,7 @@ from omegaconf import OmegaConf
 
 from rcp_modules.envs import RobosuiteEnv
 from rcp_modules.keys import ACTION, OBSERVATION
-from rcp_modules.train.evaluation import (
-    RUN_DECAY,
-    EvalConfig,
-    chosen_decay,
-    decay_argument,
-    executor,
-)
+from rcp_modules.train.evaluation import EvalConfig, add_decay_option, chosen_decay, executor
 from rcp_modules.train.recipe import env_kwargs
 from rcp_modules.train.trainer import load_policy, make_actor
 
@@ -35,13 +29,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, required=True)
     parser.add_argument("--every", type=int, default=20)
     parser.add_argument("--keys", nargs="+", default=None, help="observations to print")
-    parser.add_argument(
-        "--decay",
-        type=decay_argument,
-        default=RUN_DECAY,
-        help="temporal-ensembling decay m: 'run' (the run's own eval.decay, the default), "
-        "'null' (the recipe's default now, 1.6 / H) or a number",
-    )
+    add_decay_option(parser)
     args = parser.parse_args()
     policy, payload = load_policy(args.checkpoint)
     cfg = OmegaConf.create(payload["config"])

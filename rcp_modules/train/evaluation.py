@@ -178,10 +178,21 @@ def decay_argument(text: str) -> float | str | None:
     try:
         value = float(text)
     except ValueError:
-        value = -1.0
-    if not value >= 0:
+        value = math.nan
+    if not value >= 0:  # NaN too
         raise argparse.ArgumentTypeError(f"expected 'run', 'null' or a decay >= 0, got {text!r}")
     return value
+
+
+def add_decay_option(parser: argparse.ArgumentParser) -> None:
+    """A script's ``--decay`` (:func:`decay_argument`), :data:`RUN_DECAY` by default."""
+    parser.add_argument(
+        "--decay",
+        type=decay_argument,
+        default=RUN_DECAY,
+        help="temporal-ensembling decay m: 'run' (each run's own eval.decay, the default), "
+        "'null' (the recipe's default now, 1.6 / H) or a number",
+    )
 
 
 def chosen_decay(option: float | str | None, configured: float | None, horizon: int) -> float:
