@@ -14,7 +14,7 @@ import argparse
 import json
 from pathlib import Path
 
-from rcp_modules.train.grid import paired_between
+from rcp_modules.train.grid_summary import paired_between
 
 
 def main() -> None:

@@ -20,7 +20,9 @@ import argparse
 from pathlib import Path
 
 from rcp_modules.data.collect import EVAL_SEED_OFFSET, TUNING_SEED_OFFSET
-from rcp_modules.train.grid import POLICIES, RCP_TARGETS, SEEDS, TASKS, Grid, cells
+from rcp_modules.train.grid import Grid, cells
+from rcp_modules.train.grid_summary import RCP_TARGETS, SEEDS, TASKS
+from rcp_modules.train.trainer import POLICIES
 
 ROOT = Path(__file__).resolve().parents[1]
 SEED_OFFSETS = {"report": EVAL_SEED_OFFSET, "tuning": TUNING_SEED_OFFSET}

@@ -9,18 +9,14 @@ from pathlib import Path
 import pytest
 from omegaconf import OmegaConf
 
-from rcp_modules.train.grid import (
-    Cell,
-    Grid,
-    cells,
-    evaluation_for,
+from rcp_modules.train.grid import Cell, Grid, cells, evaluation_for, training_for
+from rcp_modules.train.grid_summary import (
     goal_checks,
     paired_between,
     paired_differences,
     recorded_evaluation,
     summarize,
     summary_markdown,
-    training_for,
 )
 from rcp_modules.train.recipe import training_settings
 from tests.test_recipe import ROOT, SHORT_RUN, TINY
@@ -437,7 +433,7 @@ def test_goals_compare_rcp_with_its_targets_and_with_act_on_shared_seeds():
 
 
 def test_the_figure_takes_a_record_whose_interval_rounds_below_its_rate(tmp_path):
-    from rcp_modules.train.grid import save_success_figure
+    from rcp_modules.train.grid_summary import save_success_figure
 
     # success.json before wilson_interval kept the rate inside its interval (rounding at 100/100)
     group = {"task": "Lift", "policy": "act", "successes": 100, "episodes": 100}

@@ -12,7 +12,8 @@ from rcp_modules.train.evaluation import (
     check_acting_options,
     evaluation_settings,
 )
-from rcp_modules.train.grid import acting, evaluation_for, recorded_evaluation
+from rcp_modules.train.grid import evaluation_for
+from rcp_modules.train.grid_summary import acting, recorded_evaluation
 from tests.helpers import tiny_policy
 from tests.test_act import tiny_act
 

@@ -19,16 +19,8 @@ from pathlib import Path
 from typing import Any
 
 from rcp_modules.benchmarking import markdown_table
-from rcp_modules.train.grid import (
-    GROUP_COLUMNS,
-    Cell,
-    Grid,
-    architecture_for,
-    group_cells,
-    paired_between,
-    run_subprocess,
-    write_atomic,
-)
+from rcp_modules.train.grid import Cell, Grid, architecture_for, run_subprocess, write_atomic
+from rcp_modules.train.grid_summary import GROUP_COLUMNS, group_cells, paired_between
 
 MIN_SEEDS = 2
 """Training seeds a sweep point needs before its goal is final."""
