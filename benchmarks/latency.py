@@ -53,13 +53,14 @@ from rcp_modules.benchmarking import (
 )
 from rcp_modules.deploy.act_export import ACTChunk
 from rcp_modules.deploy.diffusion_export import DenoisingChain
+from rcp_modules.deploy.flat_observation import FlatObservation, FromObservation
 from rcp_modules.deploy.onnx_export import export_graph, export_onnx, random_observations
 from rcp_modules.deploy.onnx_policy import OnnxPolicy
 from rcp_modules.deploy.profiling import onnx_op_profile
 from rcp_modules.deploy.quantize import INT8, INT8_PER_CHANNEL, QUANTIZATION_ARGS, quantize_int8
 from rcp_modules.keys import camera_key, observation_key
 from rcp_modules.policy.cascade import RecursiveCascadePolicy
-from rcp_modules.policy.encoders import camera_trunk, centre_crop, trunk_channels
+from rcp_modules.policy.encoders import trunk_channels
 from rcp_modules.policy.presets import preset
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -101,43 +102,6 @@ def describe(name: str) -> str:
 def trunk_name(obs: str) -> str:
     """The camera trunk of the recipe's ``obs=<name>`` group (``obs.trunk``)."""
     return obs_config(obs).get("trunk", "resnet18")
-
-
-class ImageFeatures(nn.Module):
-    """uint8 ``[B, 3, H, W]`` to trunk features ``[B, C]`` (centre crop, trunk, average pool)."""
-
-    def __init__(self, crop: int | None, trunk: str = "resnet18") -> None:
-        super().__init__()
-        self.crop = crop
-        self.trunk, self.channels = camera_trunk(trunk)
-
-    def forward(self, image: Tensor) -> Tensor:
-        x = centre_crop(image, self.crop) if self.crop else image  # [B, 3, h, w]
-        return self.trunk(x.float() / 255.0).mean(dim=(-2, -1))  # [B, C]
-
-
-class FlatObservation(nn.Module):
-    """ACT's and Diffusion's input: proprioception ``[B, P]`` and each camera's features, concatenated."""
-
-    def __init__(self, cameras: int, crop: int | None, trunk: str = "resnet18") -> None:
-        super().__init__()
-        self.features = nn.ModuleList(ImageFeatures(crop, trunk) for _ in range(cameras))
-
-    def forward(self, proprio: Tensor, *images: Tensor) -> Tensor:
-        parts = [f(image) for f, image in zip(self.features, images, strict=True)]
-        return torch.cat([proprio, *parts], dim=-1)  # [B, P + C * cameras]
-
-
-class FromObservation(nn.Module):
-    """``head(flat(observation inputs), *rest)``: one graph from raw inputs for ACT or a chain."""
-
-    def __init__(self, flat: FlatObservation, head: nn.Module) -> None:
-        super().__init__()
-        self.flat, self.head = flat, head
-        self.n_inputs = 1 + len(flat.features)
-
-    def forward(self, *inputs: Tensor) -> Tensor:
-        return self.head(self.flat(*inputs[: self.n_inputs]), *inputs[self.n_inputs :])
 
 
 def flat_inputs(obs: str, batch: int = 1) -> tuple[list[Tensor], list[str], int]:

@@ -7,6 +7,7 @@ from tensordict import TensorDict
 from tensordict.nn import InteractionType, set_interaction_type
 from torch import nn
 from torchrl.modules import DiffusionActor
+from torchrl.modules.models import ACTModel
 
 from rcp_modules.baselines.act import ACTPolicy, act_preset
 from rcp_modules.deploy.act_export import ACTChunk, export_act
@@ -16,9 +17,11 @@ from rcp_modules.deploy.diffusion_export import (
     ddim_timesteps,
     export_diffusion,
 )
+from rcp_modules.deploy.flat_observation import FlatObservation, FromObservation
 from rcp_modules.deploy.onnx_export import export_graph, random_observations
 from rcp_modules.deploy.onnx_policy import OnnxPolicy, session_options
 from rcp_modules.keys import ACTION_CHUNK, observation_key
+from rcp_modules.policy.encoders import CONV_WIDTHS
 from rcp_modules.policy.normalize import Stats
 
 pytest.importorskip("onnxruntime")
@@ -157,3 +160,41 @@ def test_chain_onnxruntime_matches_eager(sampler, steps, stochastic, tmp_path):
         np.testing.assert_allclose(got, expected, atol=TOLERANCE)
     meta = session.get_modelmeta().custom_metadata_map
     assert meta["rcp.sampler"] == f'"{sampler}"' and meta["rcp.num_train_steps"] == "8"
+
+
+@pytest.mark.parametrize("head", ["act", "ddim"])
+def test_camera_baselines_onnxruntime_match_eager(head, tmp_path):
+    """ACT or a denoising chain behind two cameras' conv trunks (what benchmarks/latency.py
+    times for obs=rgb): one graph from the proprioception and uint8 images, as eager computes."""
+    torch.manual_seed(0)
+    proprio_dim, cameras, size, crop = 5, 2, 32, 28
+    obs_dim = proprio_dim + cameras * CONV_WIDTHS[-1]
+    if head == "act":
+        module, noise_shape = ACTChunk(ACTModel(obs_dim, ACTION_DIM, 4, 32, 4, 1, 1, 64)), None
+    else:
+        chunk = 4 * ACTION_DIM
+        network = nn.Sequential(nn.Linear(chunk + obs_dim + 1, 32), nn.SiLU(), nn.Linear(32, chunk))
+        actor = DiffusionActor(action_dim=chunk, score_network=network, num_steps=6)
+        module = DenoisingChain(actor.eval(), "ddim", steps=3)
+        noise_shape = (module.noise_steps, module.action_dim)
+    graph = FromObservation(FlatObservation(cameras, crop, "conv"), module).eval()
+
+    def inputs(batch: int) -> list[torch.Tensor]:
+        g = torch.Generator().manual_seed(batch)
+        images = [
+            torch.randint(0, 256, (batch, 3, size, size), generator=g, dtype=torch.uint8)
+            for _ in range(cameras)
+        ]
+        noise = [torch.randn(batch, *noise_shape, generator=g)] if noise_shape else []
+        return [torch.randn(batch, proprio_dim, generator=g), *images, *noise]
+
+    names = ["proprio", "agentview_image", "robot0_eye_in_hand_image"]
+    names += ["noise"] if noise_shape else []
+    runtime = OnnxPolicy(export_graph(graph, inputs(2), tmp_path / "graph.onnx", names, "out"))
+    for batch in (1, 3):
+        given = inputs(batch)
+        with torch.no_grad():
+            expected = graph(*given).numpy()
+        np.testing.assert_allclose(
+            runtime.run(*(x.numpy() for x in given)), expected, atol=TOLERANCE
+        )
