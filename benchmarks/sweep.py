@@ -1,14 +1,16 @@
 """Success against one hyperparameter on one task: horizon, demos, preset or segment ratio.
 
     python benchmarks/sweep.py horizon --task Square [--seeds 0 1] [--policies rcp act]
-        [--values 16 64] [--eval-seeds report|tuning] [--threads 1] [--dry-run] [override ...]
+        [--values 16 64] [--eval-seeds report|tuning] [--threads 1] [--dry-run | --summary-only]
+        [override ...]
 
 Sweeps (``rcp_modules.train.sweep.SWEEPS``): ``horizon`` (model.horizon 16, 32, 64, 100; RCP
 and ACT), ``demos`` (data.n_demos 25, 50, 100, 200; RCP and ACT), ``preset`` (model=small,
 base, large; RCP), ``segment_ratio`` (train.segment_ratio 0.5, 0.8, 1.0; RCP). Each value is a
 success grid of the recipe's own commands (``benchmarks/success.py``) under
 ``outputs/<name>/<value>/``; the sweep writes docs/results/<name>.{json,md,png} after every
-cell, and a rerun resumes it. ``--eval-seeds report`` (default) evaluates on the seeds from
+cell, and a rerun resumes it; ``--summary-only`` rewrites them from the finished cells and
+runs none (several sweep processes of one sweep keep each other's cells). ``--eval-seeds report`` (default) evaluates on the seeds from
 1,000,000, ``tuning`` on those from 2,000,000. A cell that trains and acts exactly as a finished
 cell of the report grid (``--reuse-from success``: ``outputs/success/``, the recipe's defaults,
 so the sweep's default value) is reused from it, not trained again.
@@ -49,6 +51,11 @@ def main() -> None:
         "would; 'none': train every cell",
     )
     parser.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
+    parser.add_argument(
+        "--summary-only",
+        action="store_true",
+        help="rewrite the summaries from the finished cells, run nothing",
+    )
     args = parser.parse_args()
     sweep, values = SWEEPS[args.sweep], None
     if args.values:
@@ -89,7 +96,12 @@ def main() -> None:
             state = "to run" if record is None else f"finished: {record['run_dir']}"
             print(f"{sweep.override(value)} {cell.name} ({state}): {grid.command(cell)}")
         return
-    summary = run.run(args.seeds, args.policies, values, log=lambda line: print(line, flush=True))
+    if args.summary_only:
+        summary = run.refresh(args.seeds, args.policies, values)
+    else:
+        summary = run.run(
+            args.seeds, args.policies, values, log=lambda line: print(line, flush=True)
+        )
     print(f"wrote {run.summary_path} (.md, .png): {len(summary['rows'])} rows")
 
 

@@ -57,6 +57,30 @@ def test_a_rerun_reuses_finished_cells_and_resumes_the_rest(tmp_path):
     assert any(a.startswith("resume=") for a in again.calls[0])  # its checkpoint
 
 
+def test_two_sweep_processes_on_other_values_keep_each_others_rows(tmp_path):
+    """Both started before either ran (so neither read the other's value from disk): the summary
+    the last one writes still has the first one's value."""
+    first, second = (make_sweep(tmp_path, FakeRecipe(tmp_path)) for _ in range(2))
+    second.run([0], values=[64], log=lambda _: None)
+    first.run([0], values=[16], log=lambda _: None)
+    saved = json.loads((tmp_path / "docs" / "sweep_horizon.json").read_text())
+    assert sorted((r["value"], r["policy"]) for r in saved["rows"]) == [
+        (16, "act"),
+        (16, "rcp"),
+        (64, "act"),
+        (64, "rcp"),
+    ]
+    assert {r["value"] for r in first.summary()["rows"]} == {16, 64}
+    (tmp_path / "docs" / "sweep_horizon.json").unlink()
+    runner = FakeRecipe(tmp_path)
+    make_sweep(tmp_path, runner).refresh([0])  # --summary-only: the summary again, nothing run
+    assert runner.calls == []
+    saved = json.loads((tmp_path / "docs" / "sweep_horizon.json").read_text())
+    assert len(saved["rows"]) == 4
+    make_sweep(tmp_path, runner, values=(16, 64, 100)).refresh([0], values=[16, 100])
+    assert not (tmp_path / "docs" / "sweep_horizon" / "100.json").exists()  # never run
+
+
 def test_policies_outside_a_sweep_are_refused(tmp_path):
     run = make_sweep(tmp_path, FakeRecipe(tmp_path), "segment_ratio", (0.5, 1.0))
     assert {cell.policy for _, cell in run.cells([0])} == {"rcp"}

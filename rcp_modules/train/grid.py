@@ -467,13 +467,18 @@ class Grid:
             "outdated": outdated,
         }
 
-    def write_summary(self) -> dict[str, Any]:
-        """Rewrite the summary files (and return the summary); cells another grid process wrote
-        to them since are kept."""
+    def take_saved(self) -> None:
+        """Take the records another grid process wrote to the summary file since, for the cells
+        this process has not run or reused itself."""
         if self.summary_path.is_file():
             for record in saved_records(self.summary_path):
                 if record["name"] not in self.handled:
                     self.records[record["name"]] = record
+
+    def write_summary(self) -> dict[str, Any]:
+        """Rewrite the summary files (and return the summary); cells another grid process wrote
+        to them since are kept."""
+        self.take_saved()
         summary = self.summary()
         write_atomic(self.summary_path, json.dumps(summary, indent=2) + "\n")
         write_atomic(self.summary_path.with_suffix(".md"), summary_markdown(summary))

@@ -176,9 +176,29 @@ class SweepRun:
             self.write_summary()
         return self.summary()
 
+    def refresh(
+        self,
+        seeds: Sequence[int],
+        policies: Sequence[str] | None = None,
+        values: Sequence[Any] | None = None,
+    ) -> dict[str, Any]:
+        """Rewrite every summary (each value's and the sweep's) from the finished cells, running
+        nothing: e.g. after sweep processes of an older version wrote to them."""
+        todo: dict[Any, list[Cell]] = {}
+        for value, cell in self.cells(seeds, policies, values):
+            todo.setdefault(value, []).append(cell)
+        for value, value_cells in todo.items():
+            grid = self.grids[value]
+            if grid.summary_path.is_file() or any(grid.finished(c) for c in value_cells):
+                grid.refresh(value_cells)  # a value never run gets no summary
+        self.write_summary()
+        return self.summary()
+
     def summary(self) -> dict[str, Any]:
+        """Every value's finished cells, those other sweep processes wrote since included."""
         rows, records = [], {}
         for value, grid in self.grids.items():
+            grid.take_saved()
             summary = grid.summary()
             records[value] = [r for r in summary["cells"] if r["task"] == self.task]
             for group in summary["groups"]:
