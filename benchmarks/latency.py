@@ -8,9 +8,11 @@ for batches of parallel envs.
 
 Random weights, dummy observations in the Lift layout, batch 1, every model in interleaved blocks
 (a pause before each block) so that machine drift hits all alike: ratios are within one run.
-Observation sets (the recipe's ``obs=`` groups): ``state`` (end-effector pose, gripper, object
-state and the anchor), ``rgb`` (agentview and robot0_eye_in_hand at 84x84, centre crop 76, plus
-proprioception) and ``rgb224`` (agentview at 224x224, centre crop 200, plus proprioception).
+Observation sets (the recipe's ``obs=`` groups, RCP built with their camera settings as the
+recipe builds it): ``state`` (end-effector pose, gripper, object state and the anchor), ``rgb``
+(agentview and robot0_eye_in_hand at 84x84, centre crop 76, the conv trunk, one token of 32
+keypoints per camera, plus proprioception) and ``rgb224`` (agentview at 224x224, centre crop
+200, ResNet-18, the map's tokens, plus proprioception).
 
 - RCP base (k=4), L=1/2/3 for H=4/16/64: eager; onnxruntime on its export; for ``state``,
   onnxruntime on its int8 quantizations, per tensor and per channel (``rcp_modules.deploy.quantize``).
@@ -62,6 +64,7 @@ from rcp_modules.keys import camera_key, observation_key
 from rcp_modules.policy.cascade import RecursiveCascadePolicy
 from rcp_modules.policy.encoders import trunk_channels
 from rcp_modules.policy.presets import preset
+from rcp_modules.train.recipe import camera_settings
 
 ROOT = Path(__file__).resolve().parents[1]
 ACTION_DIM = 8
@@ -96,7 +99,11 @@ def describe(name: str) -> str:
         return f"{name}: " + ", ".join([*LIFT_STATE, "anchor"])
     cams = " + ".join(cfg.cameras)
     size = cfg.image_size
-    return f"{name}: {cams} at {size}x{size} (centre crop {cfg.crop}) + proprioception + anchor"
+    tokens = f"{cfg.keypoints} keypoints per camera" if cfg.get("keypoints") else "map tokens"
+    return (
+        f"{name}: {cams} at {size}x{size} (centre crop {cfg.crop}, {trunk_name(name)} trunk; "
+        f"RCP: {tokens}) + proprioception + anchor"
+    )
 
 
 def trunk_name(obs: str) -> str:
@@ -121,8 +128,7 @@ def rcp_policy(depth: int, obs: str) -> RecursiveCascadePolicy:
     names = LIFT_PROPRIO if cfg.cameras else tuple(LIFT_STATE)
     state = {observation_key(n): LIFT_STATE[n] for n in names}
     cameras = {camera_key(c): (cfg.image_size, cfg.image_size) for c in cfg.cameras}
-    crop = {"image_crop": cfg.crop, "camera_trunk": trunk_name(obs)} if cfg.cameras else {}
-    config = preset("base", depth=depth, **crop)
+    config = preset("base", depth=depth, **camera_settings(cfg))
     return RecursiveCascadePolicy(config, ACTION_DIM, state, cameras).eval()
 
 

@@ -594,7 +594,7 @@ def test_runs_that_need_the_same_demos_collect_them_once(tmp_path, monkeypatch):
 def test_the_camera_trunk_and_tokens_come_from_the_obs_group():
     from hydra import compose, initialize_config_dir
 
-    from rcp_modules.train.recipe import model_config
+    from rcp_modules.train.recipe import camera_settings, model_config
 
     with initialize_config_dir(str(ROOT / "recipes" / "config"), version_base=None):
         state = compose("bc_rcp", ["++obs.trunk=conv"])
@@ -611,6 +611,13 @@ def test_the_camera_trunk_and_tokens_come_from_the_obs_group():
     assert model_config(paper).camera_trunk == "resnet18"  # the paper's resolution and trunk
     assert model_config(paper).camera_keypoints is None
     assert model_config(chosen).camera_trunk == "resnet18"
+    # what benchmarks/latency.py builds for an obs group: the recipe's own camera settings
+    assert camera_settings(rgb.obs) == {
+        "image_crop": 76,
+        "camera_trunk": "conv",
+        "camera_keypoints": 32,
+    }
+    assert camera_settings(state.obs) == {}
 
 
 @pytest.mark.parametrize("recipe", ["bc_rcp", "bc_act"])

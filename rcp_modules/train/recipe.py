@@ -255,17 +255,26 @@ def model_config(cfg: DictConfig) -> RCPConfig | ACTConfig:
             )
     if act:
         return act_preset(cfg.model.preset, **overrides)
-    if cfg.obs.cameras and cfg.obs.get("crop") is not None:
-        if not 1 <= cfg.obs.crop <= cfg.obs.image_size:
-            raise ValueError(
-                f"obs.crop={cfg.obs.crop} must be in [1, obs.image_size={cfg.obs.image_size}]"
-            )
-        overrides.setdefault("image_crop", int(cfg.obs.crop))
-    if cfg.obs.cameras and cfg.obs.get("trunk") is not None:
-        overrides.setdefault("camera_trunk", str(cfg.obs.trunk))
-    if cfg.obs.cameras and cfg.obs.get("keypoints") is not None:
-        overrides.setdefault("camera_keypoints", int(cfg.obs.keypoints))
+    for key, value in camera_settings(cfg.obs).items():
+        overrides.setdefault(key, value)
     return preset(cfg.model.preset, **overrides)
+
+
+def camera_settings(obs: DictConfig) -> dict[str, Any]:
+    """What an ``obs=`` group sets in RCP's config: its centre crop, camera trunk and keypoints
+    (``image_crop``, ``camera_trunk``, ``camera_keypoints``); nothing without cameras."""
+    if not obs.cameras:
+        return {}
+    settings: dict[str, Any] = {}
+    if obs.get("crop") is not None:
+        if not 1 <= obs.crop <= obs.image_size:
+            raise ValueError(f"obs.crop={obs.crop} must be in [1, obs.image_size={obs.image_size}]")
+        settings["image_crop"] = int(obs.crop)
+    if obs.get("trunk") is not None:
+        settings["camera_trunk"] = str(obs.trunk)
+    if obs.get("keypoints") is not None:
+        settings["camera_keypoints"] = int(obs.keypoints)
+    return settings
 
 
 def untrained_spec(cfg: DictConfig) -> PolicySpec:
