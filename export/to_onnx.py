@@ -1,7 +1,7 @@
 """Export a Recursive Cascade Policy, unrolled to a fixed depth, as one ONNX graph.
 
     python export/to_onnx.py --depth 2                                  # untrained small preset
-    python export/to_onnx.py --depth 2 --preset base --obs rgb          # untrained, one camera
+    python export/to_onnx.py --depth 2 --preset base --obs rgb          # untrained, two cameras
     python export/to_onnx.py --horizon 100 --verify                     # untrained, 100 actions
     python export/to_onnx.py --checkpoint outputs/<run>/checkpoint.pt --depth 2 --verify
     python export/to_onnx.py --checkpoint outputs/<run>/checkpoint.pt --quantize int8 --verify
