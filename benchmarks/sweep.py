@@ -10,10 +10,11 @@ base, large; RCP), ``segment_ratio`` (train.segment_ratio 0.5, 0.8, 1.0; RCP). E
 success grid of the recipe's own commands (``benchmarks/success.py``) under
 ``outputs/<name>/<value>/``; the sweep writes docs/results/<name>.{json,md,png} after every
 cell, and a rerun resumes it; ``--summary-only`` rewrites them from the finished cells and
-runs none (several sweep processes of one sweep keep each other's cells). ``--eval-seeds report`` (default) evaluates on the seeds from
-1,000,000, ``tuning`` on those from 2,000,000. A cell that trains and acts exactly as a finished
-cell of the report grid (``--reuse-from success``: ``outputs/success/``, the recipe's defaults,
-so the sweep's default value) is reused from it, not trained again.
+runs none (several sweep processes of one sweep keep each other's cells). ``--eval-seeds
+report`` (default) evaluates on the seeds from 1,000,000, ``tuning`` on those from 2,000,000.
+A cell that trains and acts exactly as a finished cell of the report grid (``--reuse-from
+success``: ``outputs/success/``, the recipe's defaults, so the sweep's default value) is reused
+from it, not trained again.
 """
 
 from __future__ import annotations

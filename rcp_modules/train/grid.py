@@ -223,8 +223,9 @@ class Grid:
     the same evaluation seeds; so a sweep's default value (``model.horizon=16``, ...) reuses the
     report grid's cells instead of training them again.
 
-    ``targets`` (task: RCP's least mean success, e.g. :data:`~rcp_modules.train.grid_summary.RCP_TARGETS`) adds the goals to the
-    summary: each target, and RCP's mean at least ACT's on the training seeds both have.
+    ``targets`` (task: RCP's least mean success, e.g.
+    :data:`~rcp_modules.train.grid_summary.RCP_TARGETS`) adds the goals to the summary: each
+    target, and RCP's mean at least ACT's on the training seeds both have.
     """
 
     def __init__(
