@@ -434,12 +434,15 @@ class Grid:
 
     def refresh(self, grid: Sequence[Cell]) -> dict[str, Any]:
         """Rewrite the summary from ``grid``'s finished cells (their run directories first),
-        running nothing: e.g. after grid processes of an older version wrote to it."""
+        running nothing: e.g. after grid processes of an older version wrote to it. A grid with
+        no finished cell and no summary yet gets none."""
         for cell in grid:
             record = self.finished(cell)
             if record is not None:
                 self.records[cell.name] = record
                 self.handled.add(cell.name)
+        if not self.records and not self.summary_path.is_file():
+            return self.summary()
         return self.write_summary()
 
     def summary(self) -> dict[str, Any]:

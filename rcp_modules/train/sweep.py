@@ -188,11 +188,8 @@ class SweepRun:
         for value, cell in self.cells(seeds, policies, values):
             todo.setdefault(value, []).append(cell)
         for value, value_cells in todo.items():
-            grid = self.grids[value]
-            if grid.summary_path.is_file() or any(grid.finished(c) for c in value_cells):
-                grid.refresh(value_cells)  # a value never run gets no summary
-        self.write_summary()
-        return self.summary()
+            self.grids[value].refresh(value_cells)
+        return self.write_summary()
 
     def summary(self) -> dict[str, Any]:
         """Every value's finished cells, those other sweep processes wrote since included."""
@@ -233,11 +230,13 @@ class SweepRun:
         keys = ("training_seeds", "pairs", "mean_difference", "ci95_low", "ci95_high")
         return {k: paired[k] for k in keys}
 
-    def write_summary(self) -> None:
+    def write_summary(self) -> dict[str, Any]:
+        """Rewrite the sweep's summary files and return the summary."""
         summary = self.summary()
         write_atomic(self.summary_path, json.dumps(summary, indent=2) + "\n")
         write_atomic(self.summary_path.with_suffix(".md"), sweep_markdown(summary))
         save_sweep_figure(summary, self.summary_path.with_suffix(".png"))
+        return summary
 
 
 def records_of(
