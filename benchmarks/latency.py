@@ -27,8 +27,12 @@ keypoints per camera, plus proprioception) and ``rgb224`` (agentview at 224x224,
   ``Diffusion (10 DDIM steps)``: a deterministic DDIM chain over 10 of the same 100 timesteps
   with the same network (TorchRL's actor has no such sampler; eager is the same chain module).
   Noise is drawn per call, as the actor draws it.
-- Batched chunks: RCP (fp32, int8 per tensor and per channel) and ACT in onnxruntime, state, H=16, batches of 1, 8 and 64
-  (one observation per parallel env), chunks per second, in a run of their own.
+- The success grid's sizes (``docs/results/success.md``), state at H=16: RCP small against ACT
+  small (``ACT_PRESETS["small"]``: RCP small's width, ACT's layers), eager and onnxruntime, RCP
+  small also in int8.
+- Batched chunks: RCP (fp32, int8 per tensor and per channel) and ACT in onnxruntime, both
+  sizes, state, H=16, batches of 1, 8 and 64 (one observation per parallel env), chunks per
+  second, in a run of their own.
 """
 
 from __future__ import annotations
@@ -44,6 +48,7 @@ from omegaconf import OmegaConf
 from tensordict import TensorDict
 from torch import Tensor, nn
 
+from rcp_modules.baselines.act import act_preset
 from rcp_modules.benchmarking import (
     LIFT_PROPRIO,
     LIFT_STATE,
@@ -74,6 +79,9 @@ BATCHES = (1, 8, 64)
 DIFFUSION_100, DIFFUSION_10 = "Diffusion (100 steps)", "Diffusion (10 DDIM steps)"
 EAGER, ORT, ORT_INT8 = "torch eager", "onnxruntime", "onnxruntime int8"
 ORT_INT8_CHANNEL = "onnxruntime int8 per channel"
+ACT_MODELS = {"paper": "ACT", "small": "ACT small"}  # row names by ACT_PRESETS size
+GRID_SIZES_HORIZON = 16  # RCP small and ACT small (the success grid's policies): state at this H
+SIZE_PAIRS = {"RCP base": "ACT", "RCP small": "ACT small"}  # the ACT each RCP size is set against
 FLOPS_NOTE = (
     "GFLOP/s counts matrix products, attention and convolutions as `torch.utils.flop_counter` "
     "does (direct-convolution FLOPs): onnxruntime's convolution kernels do fewer operations, so "
@@ -123,27 +131,30 @@ def flat_inputs(obs: str, batch: int = 1) -> tuple[list[Tensor], list[str], int]
     return [proprio, *images], input_names, proprio.shape[-1] + channels * len(cfg.cameras)
 
 
-def rcp_policy(depth: int, obs: str) -> RecursiveCascadePolicy:
+def rcp_policy(depth: int, obs: str, size: str = "base") -> RecursiveCascadePolicy:
     cfg = obs_config(obs)
     names = LIFT_PROPRIO if cfg.cameras else tuple(LIFT_STATE)
     state = {observation_key(n): LIFT_STATE[n] for n in names}
     cameras = {camera_key(c): (cfg.image_size, cfg.image_size) for c in cfg.cameras}
-    config = preset("base", depth=depth, **camera_settings(cfg))
+    config = preset(size, depth=depth, **camera_settings(cfg))
     return RecursiveCascadePolicy(config, ACTION_DIM, state, cameras).eval()
 
 
-def paper_act(obs_dim: int, horizon: int):
+def act_model(obs_dim: int, horizon: int, size: str = "paper"):
+    """TorchRL's ``ACTModel`` at an ``ACT_PRESETS`` size (``paper``: 55 M parameters)."""
     from torchrl.modules.models import ACTModel
 
+    config = act_preset(size, chunk_size=horizon)
     return ACTModel(
         obs_dim,
         ACTION_DIM,
         horizon,
-        hidden_dim=512,
-        nheads=8,
-        num_encoder_layers=4,
-        num_decoder_layers=7,
-        dim_feedforward=3200,
+        hidden_dim=config.hidden_dim,
+        nheads=config.num_heads,
+        num_encoder_layers=config.encoder_layers,
+        num_decoder_layers=config.decoder_layers,
+        latent_dim=config.latent_dim,
+        dim_feedforward=config.ffn_dim,
     ).eval()
 
 
@@ -163,6 +174,14 @@ def diffusion_actor(obs_dim: int, horizon: int):
     return DiffusionActor(action_dim=chunk, score_network=denoiser, num_steps=100).eval()
 
 
+def graph_path(stem: Path, family: str, size: str, quantization: str | None = None) -> Path:
+    """``<stem>_<family>[_<size>][_<quantization>].onnx``; RCP base and ACT at the paper's size
+    keep the names without a size."""
+    parts = [family, *([] if size in ("base", "paper") else [size])]
+    parts += [quantization] if quantization else []
+    return Path(f"{stem}_{'_'.join(parts)}.onnx")
+
+
 def ort_runner(runtime: OnnxPolicy, arrays: list[np.ndarray], noise: tuple | None = None) -> Runner:
     """One onnxruntime call on ``arrays``, with fresh standard-normal ``noise`` of that shape."""
     if noise is None:
@@ -180,18 +199,23 @@ def build(horizon: int, obs: str, out_dir: Path) -> tuple[dict[str, Runner], dic
         runners[key], facts[key] = run, fact
 
     stem = out_dir / f"latency_{obs}_h{horizon}"
-    policy = rcp_policy(DEPTHS[horizon], obs)
-    inputs = random_observations(policy, 1)
-    arrays = [x.numpy() for x in inputs]
-    path = export_onnx(policy, f"{stem}_rcp.onnx", DEPTHS[horizon])
-    fact = {"params": params(policy), "flops": count_flops(lambda: policy(*inputs))}
-    add("RCP base", EAGER, lambda: policy(*inputs), **fact)
-    add("RCP base", ORT, ort_runner(OnnxPolicy(path), arrays), **fact, onnx=str(path))
-    if obs == "state":
-        for runtime, name in ((ORT_INT8, INT8), (ORT_INT8_CHANNEL, INT8_PER_CHANNEL)):
-            int8 = Path(f"{stem}_rcp_{name}.onnx")
-            quantize_int8(path, int8, **QUANTIZATION_ARGS[name], name=name)
-            add("RCP base", runtime, ort_runner(OnnxPolicy(int8), arrays), **fact, onnx=str(int8))
+    grid_sizes = obs == "state" and horizon == GRID_SIZES_HORIZON
+    for size in ("base", "small") if grid_sizes else ("base",):
+        model = f"RCP {size}"
+        policy = rcp_policy(DEPTHS[horizon], obs, size)
+        inputs = random_observations(policy, 1)
+        arrays = [x.numpy() for x in inputs]
+        path = export_onnx(policy, graph_path(stem, "rcp", size), DEPTHS[horizon])
+        run = lambda p=policy, i=inputs: p(*i)  # noqa: E731
+        fact = {"params": params(policy), "flops": count_flops(run)}
+        add(model, EAGER, run, **fact)
+        add(model, ORT, ort_runner(OnnxPolicy(path), arrays), **fact, onnx=str(path))
+        if obs == "state":
+            for runtime, name in ((ORT_INT8, INT8), (ORT_INT8_CHANNEL, INT8_PER_CHANNEL)):
+                int8 = graph_path(stem, "rcp", size, name)
+                quantize_int8(path, int8, **QUANTIZATION_ARGS[name], name=name)
+                run = ort_runner(OnnxPolicy(int8), arrays)
+                add(model, runtime, run, **fact, onnx=str(int8))
 
     raw, names, obs_dim = flat_inputs(obs)
     raw_arrays = [x.numpy() for x in raw]
@@ -199,11 +223,14 @@ def build(horizon: int, obs: str, out_dir: Path) -> tuple[dict[str, Runner], dic
     flat = FlatObservation(
         len(cfg.cameras), cfg.crop if cfg.cameras else None, trunk_name(obs)
     ).eval()
-    act = FromObservation(flat, ACTChunk(paper_act(obs_dim, horizon))).eval()
-    path = export_graph(act, flat_inputs(obs, 2)[0], f"{stem}_act.onnx", names, "action_chunk")
-    fact = {"params": params(act)}
-    add("ACT", EAGER, lambda: act(*raw), **fact)
-    add("ACT", ORT, ort_runner(OnnxPolicy(path), raw_arrays), **fact, onnx=str(path))
+    for size in ("paper", "small") if grid_sizes else ("paper",):
+        model = ACT_MODELS[size]
+        act = FromObservation(flat, ACTChunk(act_model(obs_dim, horizon, size))).eval()
+        example = flat_inputs(obs, 2)[0]
+        path = export_graph(act, example, graph_path(stem, "act", size), names, "action_chunk")
+        fact = {"params": params(act)}
+        add(model, EAGER, lambda a=act: a(*raw), **fact)
+        add(model, ORT, ort_runner(OnnxPolicy(path), raw_arrays), **fact, onnx=str(path))
 
     actor = diffusion_actor(obs_dim, horizon)
     fact = {"params": params(actor, flat)}
@@ -225,20 +252,27 @@ def build(horizon: int, obs: str, out_dir: Path) -> tuple[dict[str, Runner], dic
 
 
 def batched_runners(out_dir: Path) -> dict[str, Runner]:
-    """RCP (fp32, both int8) and ACT in onnxruntime at every batch size, state, H=16: ``model | batch``."""
-    rcp = OnnxPolicy(out_dir / "latency_state_h16_rcp.onnx")
-    rcp_int8 = OnnxPolicy(out_dir / f"latency_state_h16_rcp_{INT8}.onnx")
-    rcp_channel = OnnxPolicy(out_dir / f"latency_state_h16_rcp_{INT8_PER_CHANNEL}.onnx")
-    act = OnnxPolicy(out_dir / "latency_state_h16_act.onnx")
-    policy = rcp_policy(2, "state")
+    """RCP (fp32, both int8) and ACT in onnxruntime at every batch size, state, H=16, at both
+    sizes: ``model | runtime | batch``."""
+    stem = out_dir / "latency_state_h16"
+    graphs = {}  # (model, runtime): (session, the policy whose inputs it takes, or None for ACT)
+    for size in ("base", "small"):
+        policy = rcp_policy(2, "state", size)
+        graphs[(f"RCP {size}", ORT)] = (OnnxPolicy(graph_path(stem, "rcp", size)), policy)
+        for runtime, name in ((ORT_INT8, INT8), (ORT_INT8_CHANNEL, INT8_PER_CHANNEL)):
+            session = OnnxPolicy(graph_path(stem, "rcp", size, name))
+            graphs[(f"RCP {size}", runtime)] = (session, policy)
+    for size, model in ACT_MODELS.items():
+        graphs[(model, ORT)] = (OnnxPolicy(graph_path(stem, "act", size)), None)
     runners = {}
     for batch in BATCHES:
-        arrays = [x.numpy() for x in random_observations(policy, batch)]
-        act_arrays = [x.numpy() for x in flat_inputs("state", batch)[0]]
-        runners[f"RCP base | {ORT} | {batch}"] = ort_runner(rcp, arrays)
-        runners[f"RCP base | {ORT_INT8} | {batch}"] = ort_runner(rcp_int8, arrays)
-        runners[f"RCP base | {ORT_INT8_CHANNEL} | {batch}"] = ort_runner(rcp_channel, arrays)
-        runners[f"ACT | {ORT} | {batch}"] = ort_runner(act, act_arrays)
+        for (model, runtime), (session, policy) in graphs.items():
+            if policy is None:
+                inputs = flat_inputs("state", batch)[0]
+            else:
+                inputs = random_observations(policy, batch)
+            arrays = [x.numpy() for x in inputs]
+            runners[f"{model} | {runtime} | {batch}"] = ort_runner(session, arrays)
     return runners
 
 
@@ -252,12 +286,16 @@ def goals(rows: dict, peak: float) -> list[tuple[str, float, bool]]:
     if rcp("state", 16) is not None:
         act = ms("ACT", ORT, "state", 16) / rcp("state", 16)
         out.append(
-            ("RCP onnxruntime >= 3x faster than ACT onnxruntime at H=16 (state)", act, act >= 3)
+            (
+                "RCP base onnxruntime >= 3x faster than ACT (paper size) onnxruntime at H=16 (state)",
+                act,
+                act >= 3,
+            )
         )
         diff = ms(DIFFUSION_100, ORT, "state", 16) / rcp("state", 16)
         out.append(
             (
-                "RCP onnxruntime >= 30x faster than Diffusion (100 steps) onnxruntime at H=16 (state)",
+                "RCP base onnxruntime >= 30x faster than Diffusion (100 steps) onnxruntime at H=16 (state)",
                 diff,
                 diff >= 30,
             )
@@ -287,19 +325,24 @@ def goals(rows: dict, peak: float) -> list[tuple[str, float, bool]]:
 
 
 def ratio_rows(rows: dict) -> list[dict]:
-    """Per observation set and H: how many times slower each baseline is than RCP, runtime by runtime."""
+    """Per RCP size, observation set and H: how many times slower each baseline is than RCP,
+    runtime by runtime (RCP base against ACT at the paper's size and Diffusion, RCP small
+    against ACT small)."""
     out = []
     for key in rows:
         model, runtime, obs, h = key.split(" | ")
-        if model != "RCP base" or runtime != ORT:
+        if model not in SIZE_PAIRS or runtime != ORT:
             continue
-        entry = {"obs": obs, "H": int(h)}
-        for baseline in ("ACT", DIFFUSION_100, DIFFUSION_10):
+        entry = {"RCP": model, "ACT": SIZE_PAIRS[model], "obs": obs, "H": int(h)}
+        baselines = {"ACT": SIZE_PAIRS[model]}
+        if model == "RCP base":
+            baselines.update({DIFFUSION_100: DIFFUSION_100, DIFFUSION_10: DIFFUSION_10})
+        for column, baseline in baselines.items():
             for backend in (EAGER, ORT):
                 base = rows.get(f"{baseline} | {backend} | {obs} | {h}")
-                rcp = rows.get(f"RCP base | {backend} | {obs} | {h}")
+                rcp = rows.get(f"{model} | {backend} | {obs} | {h}")
                 if base and rcp:
-                    entry[f"{baseline} / RCP, {backend}"] = base["median_ms"] / rcp["median_ms"]
+                    entry[f"{column} / RCP, {backend}"] = base["median_ms"] / rcp["median_ms"]
         out.append(entry)
     return out
 
@@ -352,7 +395,8 @@ def markdown(results: dict, calls: int, warmup: int, batch_calls: int) -> list[s
         f"{results['machine']}; torch {results['torch']}, onnxruntime {results['onnxruntime']}, "
         f"{results['threads']} threads each; {results['protocol']}; {calls} timed and "
         f"{warmup * 4} warm-up calls per model. fp32 sgemm peak (2048x2048 `torch.mm`): "
-        f"{peak:.0f} GFLOP/s.",
+        f"{peak:.0f} GFLOP/s before the timed calls, "
+        f"{results.get('sgemm_peak_gflops_after', float('nan')):.0f} after them.",
         "",
         "Observation sets:",
         "",
@@ -370,11 +414,17 @@ def markdown(results: dict, calls: int, warmup: int, batch_calls: int) -> list[s
         )
     lines += ["", FLOPS_NOTE, "", "Baseline ms over RCP ms, each in the same runtime:", ""]
     ratios = results["ratios"]
-    names = sorted({k for r in ratios for k in r if k not in ("obs", "H")})
-    lines += ["| obs | H | " + " | ".join(names) + " |", "|---|---|" + "---|" * len(names)]
+    labels = ("RCP", "ACT", "obs", "H")
+    names = sorted({k for r in ratios for k in r if k not in labels})
+    lines += [
+        "| RCP | ACT | obs | H | " + " | ".join(names) + " |",
+        "|---|---|---|---|" + "---|" * len(names),
+    ]
     for r in ratios:
         cells = [f"{r[n]:.1f}x" if n in r else "" for n in names]
-        lines.append(f"| {r['obs']} | {r['H']} | " + " | ".join(cells) + " |")
+        lines.append(
+            f"| {r['RCP']} | {r['ACT']} | {r['obs']} | {r['H']} | " + " | ".join(cells) + " |"
+        )
     lines += [
         "",
         f"Chunks per second, state, H=16, onnxruntime, one observation per parallel env (a "
@@ -440,6 +490,7 @@ def main() -> None:
             r, f = build(horizon, obs, args.onnx_dir)
             runners.update(r)
             facts.update(f)
+    print(f"timing {len(runners)} models", flush=True)
     peak = sgemm_peak_gflops()
     timed = interleaved_median_ms(runners, calls=calls, warmup=warmup, progress=True)
     rows = {}
@@ -456,12 +507,14 @@ def main() -> None:
     )
     for key, t in batched.items():
         t["chunks_per_s"] = int(key.split(" | ")[-1]) * 1e3 / t["median_ms"]
+    peak_after = sgemm_peak_gflops()  # a machine that got busier during the run shows it here
     results = {
         "machine": machine(),
         "torch": torch.__version__,
         "onnxruntime": onnxruntime.__version__,
         "threads": torch.get_num_threads(),
         "sgemm_peak_gflops": peak,
+        "sgemm_peak_gflops_after": peak_after,
         "protocol": f"batch 1, random weights, dummy observations; {TIMING_PROTOCOL}",
         "observations": {obs: describe(obs) for obs in OBS_SETS},
         "rows": rows,
