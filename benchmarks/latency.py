@@ -48,7 +48,7 @@ from omegaconf import OmegaConf
 from tensordict import TensorDict
 from torch import Tensor, nn
 
-from rcp_modules.baselines.act import act_preset
+from rcp_modules.baselines.act import act_model, act_preset
 from rcp_modules.benchmarking import (
     LIFT_PROPRIO,
     LIFT_STATE,
@@ -140,24 +140,6 @@ def rcp_policy(depth: int, obs: str, size: str = "base") -> RecursiveCascadePoli
     return RecursiveCascadePolicy(config, ACTION_DIM, state, cameras).eval()
 
 
-def act_model(obs_dim: int, horizon: int, size: str = "paper"):
-    """TorchRL's ``ACTModel`` at an ``ACT_PRESETS`` size (``paper``: 55 M parameters)."""
-    from torchrl.modules.models import ACTModel
-
-    config = act_preset(size, chunk_size=horizon)
-    return ACTModel(
-        obs_dim,
-        ACTION_DIM,
-        horizon,
-        hidden_dim=config.hidden_dim,
-        nheads=config.num_heads,
-        num_encoder_layers=config.encoder_layers,
-        num_decoder_layers=config.decoder_layers,
-        latent_dim=config.latent_dim,
-        dim_feedforward=config.ffn_dim,
-    ).eval()
-
-
 def diffusion_actor(obs_dim: int, horizon: int):
     from torchrl.modules import DiffusionActor
 
@@ -225,7 +207,8 @@ def build(horizon: int, obs: str, out_dir: Path) -> tuple[dict[str, Runner], dic
     ).eval()
     for size in ("paper", "small") if grid_sizes else ("paper",):
         model = ACT_MODELS[size]
-        act = FromObservation(flat, ACTChunk(act_model(obs_dim, horizon, size))).eval()
+        config = act_preset(size, chunk_size=horizon)  # "paper": 55 M parameters
+        act = FromObservation(flat, ACTChunk(act_model(config, obs_dim, ACTION_DIM))).eval()
         example = flat_inputs(obs, 2)[0]
         path = export_graph(act, example, graph_path(stem, "act", size), names, "action_chunk")
         fact = {"params": params(act)}

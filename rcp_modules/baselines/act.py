@@ -95,6 +95,22 @@ def act_preset(name: str, **overrides: Any) -> ACTConfig:
     return from_preset(ACTConfig, ACT_PRESETS, name, overrides, "ACT preset")
 
 
+def act_model(config: ACTConfig, obs_dim: int, action_dim: int) -> ACTModel:
+    """TorchRL's ``ACTModel`` with ``config``'s architecture, on a flat ``obs_dim`` vector."""
+    return ACTModel(
+        obs_dim=obs_dim,
+        action_dim=action_dim,
+        chunk_size=config.chunk_size,
+        hidden_dim=config.hidden_dim,
+        nheads=config.num_heads,
+        num_encoder_layers=config.encoder_layers,
+        num_decoder_layers=config.decoder_layers,
+        latent_dim=config.latent_dim,
+        dropout=config.dropout,
+        dim_feedforward=config.ffn_dim,
+    )
+
+
 class ACTPolicy(nn.Module):
     """Raw low-dimensional observations in, raw ``action_chunk`` ``[..., chunk_size, A]`` out."""
 
@@ -109,18 +125,7 @@ class ACTPolicy(nn.Module):
         self.state_shapes = dict(state_shapes)
         self.state_normalizers = nn.ModuleList(ZScore(d) for d in self.state_shapes.values())
         self.action_normalizer = ZScore(action_dim)
-        self.model = ACTModel(
-            obs_dim=sum(self.state_shapes.values()),
-            action_dim=action_dim,
-            chunk_size=config.chunk_size,
-            hidden_dim=config.hidden_dim,
-            nheads=config.num_heads,
-            num_encoder_layers=config.encoder_layers,
-            num_decoder_layers=config.decoder_layers,
-            latent_dim=config.latent_dim,
-            dropout=config.dropout,
-            dim_feedforward=config.ffn_dim,
-        )
+        self.model = act_model(config, sum(self.state_shapes.values()), action_dim)
 
     @property
     def in_keys(self) -> list[NestedKey]:
