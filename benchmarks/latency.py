@@ -79,9 +79,10 @@ BATCHES = (1, 8, 64)
 DIFFUSION_100, DIFFUSION_10 = "Diffusion (100 steps)", "Diffusion (10 DDIM steps)"
 EAGER, ORT, ORT_INT8 = "torch eager", "onnxruntime", "onnxruntime int8"
 ORT_INT8_CHANNEL = "onnxruntime int8 per channel"
+SIZES = {"base": "paper", "small": "small"}  # RCP preset -> the ACT_PRESETS size set against it
 ACT_MODELS = {"paper": "ACT", "small": "ACT small"}  # row names by ACT_PRESETS size
+SIZE_PAIRS = {f"RCP {rcp}": ACT_MODELS[act] for rcp, act in SIZES.items()}  # row names
 GRID_SIZES_HORIZON = 16  # RCP small and ACT small (the success grid's policies): state at this H
-SIZE_PAIRS = {"RCP base": "ACT", "RCP small": "ACT small"}  # the ACT each RCP size is set against
 FLOPS_NOTE = (
     "GFLOP/s counts matrix products, attention and convolutions as `torch.utils.flop_counter` "
     "does (direct-convolution FLOPs): onnxruntime's convolution kernels do fewer operations, so "
@@ -159,7 +160,7 @@ def diffusion_actor(obs_dim: int, horizon: int):
 def graph_path(stem: Path, family: str, size: str, quantization: str | None = None) -> Path:
     """``<stem>_<family>[_<size>][_<quantization>].onnx``; RCP base and ACT at the paper's size
     keep the names without a size."""
-    parts = [family, *([] if size in ("base", "paper") else [size])]
+    parts = [family, *([] if size in ("base", SIZES["base"]) else [size])]
     parts += [quantization] if quantization else []
     return Path(f"{stem}_{'_'.join(parts)}.onnx")
 
@@ -181,8 +182,8 @@ def build(horizon: int, obs: str, out_dir: Path) -> tuple[dict[str, Runner], dic
         runners[key], facts[key] = run, fact
 
     stem = out_dir / f"latency_{obs}_h{horizon}"
-    grid_sizes = obs == "state" and horizon == GRID_SIZES_HORIZON
-    for size in ("base", "small") if grid_sizes else ("base",):
+    sizes = SIZES if obs == "state" and horizon == GRID_SIZES_HORIZON else ["base"]
+    for size in sizes:
         model = f"RCP {size}"
         policy = rcp_policy(DEPTHS[horizon], obs, size)
         inputs = random_observations(policy, 1)
@@ -205,7 +206,7 @@ def build(horizon: int, obs: str, out_dir: Path) -> tuple[dict[str, Runner], dic
     flat = FlatObservation(
         len(cfg.cameras), cfg.crop if cfg.cameras else None, trunk_name(obs)
     ).eval()
-    for size in ("paper", "small") if grid_sizes else ("paper",):
+    for size in (SIZES[rcp] for rcp in sizes):
         model = ACT_MODELS[size]
         config = act_preset(size, chunk_size=horizon)  # "paper": 55 M parameters
         act = FromObservation(flat, ACTChunk(act_model(config, obs_dim, ACTION_DIM))).eval()
@@ -238,23 +239,21 @@ def batched_runners(out_dir: Path) -> dict[str, Runner]:
     """RCP (fp32, both int8) and ACT in onnxruntime at every batch size, state, H=16, at both
     sizes: ``model | runtime | batch``."""
     stem = out_dir / "latency_state_h16"
-    graphs = {}  # (model, runtime): (session, the policy whose inputs it takes, or None for ACT)
-    for size in ("base", "small"):
+    graphs = {}  # (model, runtime): (session, batch -> its inputs)
+    for size in SIZES:
         policy = rcp_policy(2, "state", size)
-        graphs[(f"RCP {size}", ORT)] = (OnnxPolicy(graph_path(stem, "rcp", size)), policy)
+        inputs = lambda batch, p=policy: random_observations(p, batch)  # noqa: E731
+        graphs[(f"RCP {size}", ORT)] = (OnnxPolicy(graph_path(stem, "rcp", size)), inputs)
         for runtime, name in ((ORT_INT8, INT8), (ORT_INT8_CHANNEL, INT8_PER_CHANNEL)):
             session = OnnxPolicy(graph_path(stem, "rcp", size, name))
-            graphs[(f"RCP {size}", runtime)] = (session, policy)
-    for size, model in ACT_MODELS.items():
-        graphs[(model, ORT)] = (OnnxPolicy(graph_path(stem, "act", size)), None)
+            graphs[(f"RCP {size}", runtime)] = (session, inputs)
+    for size in SIZES.values():
+        session = OnnxPolicy(graph_path(stem, "act", size))
+        graphs[(ACT_MODELS[size], ORT)] = (session, lambda batch: flat_inputs("state", batch)[0])
     runners = {}
     for batch in BATCHES:
-        for (model, runtime), (session, policy) in graphs.items():
-            if policy is None:
-                inputs = flat_inputs("state", batch)[0]
-            else:
-                inputs = random_observations(policy, batch)
-            arrays = [x.numpy() for x in inputs]
+        for (model, runtime), (session, inputs) in graphs.items():
+            arrays = [x.numpy() for x in inputs(batch)]
             runners[f"{model} | {runtime} | {batch}"] = ort_runner(session, arrays)
     return runners
 
@@ -379,7 +378,7 @@ def markdown(results: dict, calls: int, warmup: int, batch_calls: int) -> list[s
         f"{results['threads']} threads each; {results['protocol']}; {calls} timed and "
         f"{warmup * 4} warm-up calls per model. fp32 sgemm peak (2048x2048 `torch.mm`): "
         f"{peak:.0f} GFLOP/s before the timed calls, "
-        f"{results.get('sgemm_peak_gflops_after', float('nan')):.0f} after them.",
+        f"{results['sgemm_peak_gflops_after']:.0f} after them.",
         "",
         "Observation sets:",
         "",
