@@ -227,9 +227,16 @@ def two_arm_lift():
     env.close()
 
 
-@pytest.mark.parametrize(("action_space", "width"), [("joint_position", 16), ("osc_delta", 14)])
-def test_two_arm_specs_check(action_space, width):
-    env = RobosuiteEnv("TwoArmLift", action_space=action_space, seed=0)
+@pytest.mark.parametrize(
+    ("task", "action_space", "width"),
+    [
+        ("TwoArmLift", "joint_position", 16),
+        ("TwoArmLift", "osc_delta", 14),
+        ("TwoArmHandover", "joint_position", 16),
+    ],
+)
+def test_two_arm_specs_check(task, action_space, width):
+    env = RobosuiteEnv(task, action_space=action_space, seed=0)
     check_env_specs(env)
     obs = env.observation_spec[OBSERVATION]
     for key in ("robot0_joint_pos", "robot1_joint_pos", "robot1_eef_pos", "object-state"):
@@ -270,8 +277,9 @@ def test_two_arm_actions_are_arm0_gripper0_arm1_gripper1(two_arm_lift):
     assert fingers[0] < -5e-3 and fingers[1] > 5e-3  # robot 0 closes, robot 1 opens on from reset
 
 
-def test_two_arm_gymnasium_id():
-    env = gymnasium.make("rcp/TwoArmLift-v0", horizon=3)
+@pytest.mark.parametrize("task", ["TwoArmLift", "TwoArmHandover"])
+def test_two_arm_gymnasium_id(task):
+    env = gymnasium.make(f"rcp/{task}-v0", horizon=3)
     obs, _ = env.reset(seed=5)
     assert obs["anchor"].shape == (16,) and env.action_space.shape == (16,)
     obs, *_ = env.step(env.action_space.sample())

@@ -10,12 +10,14 @@ from rcp_modules.data.collect import (
     replay_episode,
     restore_state,
 )
+from rcp_modules.data.experts.base import fold
+from rcp_modules.data.experts.two_arm_handover import turn_into_cone
 from rcp_modules.data.robomimic import read_robomimic
 from rcp_modules.keys import ACTION
 
 
 @pytest.mark.parametrize(
-    "task", ["Lift", "Stack", "PickPlaceCan", "NutAssemblySquare", "TwoArmLift"]
+    "task", ["Lift", "Stack", "PickPlaceCan", "NutAssemblySquare", "TwoArmLift", "TwoArmHandover"]
 )
 def test_expert_succeeds_and_its_demos_replay(task):
     env = make_env(CollectConfig(env=task, n=1))
@@ -67,11 +69,31 @@ def test_collect_cli_with_camera(tmp_path):
     assert ep.obs["agentview_image"].dtype == np.uint8
 
 
-def test_two_arm_lift_expert_in_osc_delta():
-    env = make_env(CollectConfig(env="TwoArmLift", n=1, action_space="osc_delta"))
+@pytest.mark.parametrize(
+    "task", ["TwoArmLift", pytest.param("TwoArmHandover", marks=pytest.mark.slow)]
+)
+def test_two_arm_expert_in_osc_delta(task):
+    env = make_env(CollectConfig(env=task, n=1, action_space="osc_delta"))
     episode = record_episode(env, 11)
     assert episode is not None and episode.actions.shape[1] == 14
     env.close()
+
+
+@pytest.mark.parametrize(
+    ("angle", "turn"),
+    [
+        (0.5, 0.0),
+        (-0.5, 0.1),
+        (np.pi / 2, -(np.pi / 2 - 0.8)),
+        (-2.0, 1.6),
+        (np.pi, -(np.pi - 0.8)),
+    ],
+)
+def test_turn_into_cone_is_the_smallest_turn_into_the_cone(angle, turn):
+    cone, towards = 0.6, 0.2  # the cone spans [-0.4, 0.8]
+    got = turn_into_cone(angle, towards, cone)
+    assert got == pytest.approx(turn, abs=1e-9)
+    assert abs(fold(angle + got - towards)) <= cone + 1e-9
 
 
 def test_collect_rejects_bad_config():

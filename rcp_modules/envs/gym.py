@@ -13,7 +13,7 @@ from tensordict import TensorDict
 from rcp_modules.envs.robosuite_env import RobosuiteEnv
 from rcp_modules.keys import ACTION, OBSERVATION, SUCCESS
 
-TASKS = ("Lift", "Stack", "PickPlaceCan", "NutAssemblySquare", "TwoArmLift")
+TASKS = ("Lift", "Stack", "PickPlaceCan", "NutAssemblySquare", "TwoArmLift", "TwoArmHandover")
 
 
 def _box(spec) -> spaces.Box:

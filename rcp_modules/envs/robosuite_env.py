@@ -5,7 +5,7 @@ returns, by its robosuite name, under ``"observation"``; camera images as uprigh
 ``[3, H, W]`` under ``("observation", "<camera>_image")``; the anchor (the robot state in the
 action space) under ``("observation", "anchor")``. Each step also writes ``"success"``.
 Episodes are truncated at ``horizon`` and, with ``terminate_on_success``, terminated on success.
-Two-arm tasks (``TwoArmLift``) get two robots of the same model, placed as
+Two-arm tasks (``TwoArmLift``, ``TwoArmHandover``) get two robots of the same model, placed as
 :data:`TWO_ARM_CONFIGURATION` says.
 """
 
@@ -47,6 +47,7 @@ TASK_HORIZONS = {
     "PickPlaceCan": 500,
     "NutAssemblySquare": 500,
     "TwoArmLift": 300,
+    "TwoArmHandover": 600,
 }
 TWO_ARM_CONFIGURATION = "opposed"
 """robosuite's ``env_configuration`` of the two-arm tasks: the robots face each other across the

@@ -1,4 +1,4 @@
-# python recipes/bc_rcp.py env=Lift  (groups: env=Lift|Stack|PickPlaceCan|Square|TwoArmLift, model=small|base|large,
+# python recipes/bc_rcp.py env=Lift  (groups: env=Lift|Stack|PickPlaceCan|Square|TwoArmLift|TwoArmHandover, model=small|base|large,
 #                                     obs=state|rgb|rgb_agentview|rgb224, logger=csv|wandb,
 #                                     train=state|rgb|rgb_agentview: picked by obs unless given,
 #                                     train/rgb/<env>.yaml: a task's camera schedule,

@@ -1,4 +1,4 @@
-"""Scripted experts (Panda; two of them for TwoArmLift), one module per task family, acting in the env's own action space.
+"""Scripted experts (Panda; two of them for the two-arm tasks), one module per task family, acting in the env's own action space.
 
 An expert plans end-effector waypoints from the simulator's object poses (privileged state)
 and turns each step's Cartesian motion into absolute joint targets by damped least squares on
@@ -15,6 +15,7 @@ from rcp_modules.data.experts.lift import LiftExpert
 from rcp_modules.data.experts.nut_assembly import SquareNutExpert
 from rcp_modules.data.experts.pick_place import PickPlaceCanExpert
 from rcp_modules.data.experts.stack import StackExpert
+from rcp_modules.data.experts.two_arm_handover import TwoArmHandoverExpert
 from rcp_modules.data.experts.two_arm_lift import TwoArmLiftExpert
 
 EXPERTS: dict[str, type[ScriptedExpert]] = {
@@ -23,6 +24,7 @@ EXPERTS: dict[str, type[ScriptedExpert]] = {
     "PickPlaceCan": PickPlaceCanExpert,
     "NutAssemblySquare": SquareNutExpert,
     "TwoArmLift": TwoArmLiftExpert,
+    "TwoArmHandover": TwoArmHandoverExpert,
 }
 
 

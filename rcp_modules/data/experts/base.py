@@ -36,10 +36,11 @@ class Waypoint:
     """
 
     position: Callable[[], np.ndarray]
-    gripper: float
+    gripper: float | tuple[float, ...]  # two-arm experts: one command for both, or one per arm
     tolerance: float = 0.01
     hold: int = 0  # steps to stay once reached (e.g. while the gripper closes)
     max_steps: int = 120
+    orientations: np.ndarray | None = None  # two-arm experts: [arms, 3, 3] targets (None: yaws)
 
 
 class ScriptedExpert:

@@ -15,8 +15,10 @@ class TwoArmExpert(ScriptedExpert):
     """Follows waypoints whose ``position()`` is one grip-site target per robot, ``[2, 3]``.
 
     Each arm turns to its own yaw (``self.yaws``, from its reset orientation, ``self.downs``);
-    a waypoint is reached once every arm is within its tolerance and turned. The action is
-    robosuite's: ``[arm0, gripper0, arm1, gripper1]``, both grippers at the waypoint's command.
+    a waypoint is reached once every arm is within its tolerance and turned. A waypoint's
+    ``orientations`` replace those targets while it lasts. The action is robosuite's: ``[arm0,
+    gripper0, arm1, gripper1]``, the grippers at the waypoint's command (one for both, or one
+    per arm).
     """
 
     def __init__(self, env, rng: np.random.Generator) -> None:
@@ -38,7 +40,10 @@ class TwoArmExpert(ScriptedExpert):
     def act(self) -> np.ndarray:
         wp = self.waypoint
         current = self.orientations()
-        targets = [yaw_matrix(yaw) @ down for yaw, down in zip(self.yaws, self.downs, strict=True)]
+        grippers = np.broadcast_to(wp.gripper, len(self.controllers))
+        targets = wp.orientations
+        if targets is None:
+            targets = [yaw_matrix(y) @ down for y, down in zip(self.yaws, self.downs, strict=True)]
         errors = wp.position() - np.stack([c.ref_pos for c in self.controllers])  # [arms, 3]
         turned = all(
             np.linalg.norm(orientation_error(target, now)) < ALIGNED
@@ -47,7 +52,7 @@ class TwoArmExpert(ScriptedExpert):
         self.advance(turned and np.linalg.norm(errors, axis=-1).max() < wp.tolerance)
         return np.concatenate(
             [
-                np.concatenate([self.arm_command(c, self.cartesian_step(e), m), [wp.gripper]])
-                for c, e, m in zip(self.controllers, errors, targets, strict=True)
+                np.concatenate([self.arm_command(c, self.cartesian_step(e), m), [g]])
+                for c, e, m, g in zip(self.controllers, errors, targets, grippers, strict=True)
             ]
         )
