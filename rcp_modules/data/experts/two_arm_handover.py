@@ -51,21 +51,13 @@ class TwoArmHandoverExpert(TwoArmExpert):
 
         axis = self.body_mat(self.hammer)[:, 2]
         bases = [np.array(robot.base_pos) for robot in env.robots]
-        towards = np.arctan2(*(bases[1] - bases[0])[[1, 0]])  # robot 0 -> robot 1, in the plane
+        between = bases[1] - bases[0]
+        towards = np.arctan2(between[1], between[0])  # robot 0 -> robot 1, in the plane
         free_end = np.arctan2(-axis[1], -axis[0])
         turn = turn_into_cone(free_end, towards, FREE_END_CONE) + self.rng.uniform(-0.15, 0.15)
         axis_after = planar(np.arctan2(axis[1], axis[0]) + turn)
 
-        across = np.array([-axis[1], axis[0], 0.0])
-        grip0 = grasp_yaw(self.downs[0], across)
-        low, high = self.yaw_range(0)
-        grip0 = min(
-            (grip0 + n * np.pi for n in (-2, -1, 0, 1, 2)),
-            key=lambda y: (
-                not (low <= min(y, y + turn) and max(y, y + turn) <= high),
-                max(abs(y), abs(y + turn)),
-            ),
-        )
+        grip0 = self.grasp_then_turn(np.array([-axis[1], axis[0], 0.0]), turn)
         across_after = np.array([-axis_after[1], axis_after[0], 0.0])
         grip1 = grasp_yaw(self.downs[1], across_after)
         self.yaws = np.array([grip0, 0.0])
@@ -128,6 +120,20 @@ class TwoArmHandoverExpert(TwoArmExpert):
             axis = np.cross(ahead, [0.0, 0.0, 1.0])
             poses.append(quat2mat(axisangle2quat(axis * tilt)) @ yaw_matrix(yaw) @ self.downs[arm])
         return np.stack(poses)
+
+    def grasp_then_turn(self, across: np.ndarray, turn: float) -> float:
+        """Robot 0's grasp yaw, fingers closing along ``across``, that leaves room to turn the
+        hammer by ``turn`` afterwards: of the grasp's equivalent yaws (every half turn), one
+        whose start and end stay within :meth:`yaw_range`, turning least far from the reset."""
+        low, high = self.yaw_range(0)
+        first = grasp_yaw(self.downs[0], across)
+        return min(
+            (first + n * np.pi for n in (-2, -1, 0, 1, 2)),
+            key=lambda y: (
+                not (low <= min(y, y + turn) and max(y, y + turn) <= high),
+                max(abs(y), abs(y + turn)),
+            ),
+        )
 
     def yaw_range(self, arm: int) -> tuple[float, float]:
         """The yaws (from the reset orientation) the arm's last joint can turn to, with
