@@ -7,7 +7,7 @@ expert, then each successful demo's actions replayed open loop twice: from its r
 MuJoCo state in our env (``replay``), and by robomimic's playback procedure (``robomimic
 playback``: the env rebuilt from the file's ``env_args`` alone, reset to the demo's
 ``model_file`` and first state, as robomimic's ``playback_dataset.py`` does). Prints a markdown
-table.
+table, then the seeds each expert failed.
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ def main() -> None:
         "--action-space", default="joint_position", choices=["joint_position", "osc_delta"]
     )
     args = parser.parse_args()
-    rows = []
+    rows, failed = [], {}
     for task in args.tasks:
         config = CollectConfig(env=task, n=1, action_space=args.action_space)
         env = make_env(config)
@@ -46,6 +46,7 @@ def main() -> None:
             record_episode(env, seed) for seed in tqdm(range(args.episodes), desc=f"{task} expert")
         ]
         kept = [d for d in demos if d is not None]
+        failed[task] = [seed for seed, d in enumerate(demos) if d is None]
         replayed = sum(
             replay_episode(env, d.states, d.actions) for d in tqdm(kept, desc=f"{task} replay")
         )
@@ -67,6 +68,8 @@ def main() -> None:
     )
     print("|---|---|---|---|---|---|---|")
     print("\n".join(rows))
+    for task, seeds in failed.items():
+        print(f"{task}: the expert failed seeds {seeds}" if seeds else f"{task}: no failed seed")
 
 
 if __name__ == "__main__":
