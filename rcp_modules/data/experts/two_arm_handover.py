@@ -138,10 +138,9 @@ class TwoArmHandoverExpert(TwoArmExpert):
     def yaw_range(self, arm: int) -> tuple[float, float]:
         """The yaws (from the reset orientation) the arm's last joint can turn to, with
         :data:`YAW_MARGIN`; pointing down, a yaw of ``y`` turns that joint by ``-y``."""
-        robot = self.env.robosuite_env.robots[arm]
-        joint = robot.robot_model.joints[-1]
+        joint = self.env.robosuite_env.robots[arm].robot_model.joints[-1]
         low, high = self.sim.model.jnt_range[self.sim.model.joint_name2id(joint)]
-        now = self.sim.data.qpos[robot._ref_joint_pos_indexes[-1]]
+        now = float(self.sim.data.get_joint_qpos(joint))
         return now - high + YAW_MARGIN, now - low - YAW_MARGIN
 
     def grip_site(self, arm: int) -> np.ndarray:
