@@ -31,18 +31,15 @@ def checkpoint(tmp_path_factory) -> Path:
     return path
 
 
-def trace(checkpoint: Path, *options: str, capsys) -> list[str]:
-    argv = sys.argv
-    sys.argv = [str(SCRIPT), str(checkpoint), "--seed", "2000000", "--every", "4", *options]
-    try:
-        runpy.run_path(str(SCRIPT), run_name="__main__")
-    finally:
-        sys.argv = argv
+def trace(checkpoint: Path, *options: str, monkeypatch, capsys) -> list[str]:
+    argv = [str(SCRIPT), str(checkpoint), "--seed", "2000000", "--every", "4", *options]
+    monkeypatch.setattr(sys, "argv", argv)
+    runpy.run_path(str(SCRIPT), run_name="__main__")
     return capsys.readouterr().out.strip().splitlines()
 
 
-def test_trace_prints_the_shaped_reward_and_its_maximum(checkpoint, capsys):
-    lines = trace(checkpoint, "--shaped-reward", capsys=capsys)
+def test_trace_prints_the_shaped_reward_and_its_maximum(checkpoint, monkeypatch, capsys):
+    lines = trace(checkpoint, "--shaped-reward", monkeypatch=monkeypatch, capsys=capsys)
     summary = re.fullmatch(
         r"seed 2000000: failure after 12 steps, shaped reward max ([\d.]+) \(step (\d+)\)", lines[0]
     )
@@ -56,7 +53,7 @@ def test_trace_prints_the_shaped_reward_and_its_maximum(checkpoint, capsys):
     )
 
 
-def test_trace_without_the_flag_prints_no_reward(checkpoint, capsys):
-    lines = trace(checkpoint, capsys=capsys)
+def test_trace_without_the_flag_prints_no_reward(checkpoint, monkeypatch, capsys):
+    lines = trace(checkpoint, monkeypatch=monkeypatch, capsys=capsys)
     assert lines[0] == "seed 2000000: failure after 12 steps"
     assert len(lines) == 4 and not any("reward" in line for line in lines)
