@@ -237,6 +237,20 @@ def test_a_cell_trained_with_another_default_is_trained_again(tmp_path):
     assert grid.changed_training(Cell("Square", "rcp", 0), unrecorded) == ["unrecorded settings"]
 
 
+def test_the_checkpoint_interval_is_not_a_training_setting(tmp_path):
+    """train.ckpt_every leaves the weights alone: a record saved at another interval (the old
+    default 500) stands for its cell, and a command that sets one trains as the default."""
+    assert training_for("rcp", ["train.ckpt_every=50"]) == training_for("rcp")
+    assert "ckpt_every" not in training_for("act")["train"]
+    (record,) = make_grid(tmp_path, FakeRecipe(tmp_path)).run(
+        cells(["Lift"], ["rcp"], [0]), log=lambda _: None
+    )["cells"]
+    train = {**record["training"]["train"], "ckpt_every": 500, "steps": 1}
+    older = {**record, "training": {**record["training"], "train": train}}
+    grid = make_grid(tmp_path, FakeRecipe(tmp_path))
+    assert grid.changed_training(Cell("Lift", "rcp", 0), older) == ["train.steps"]
+
+
 def test_a_cell_training_again_beside_an_older_summary_record_is_not_finished(tmp_path):
     """Another process (a sweep reusing the report grid's cells) must not take the summary's
     record of the old training for the run now in the cell's directory."""

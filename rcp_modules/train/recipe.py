@@ -46,8 +46,17 @@ from rcp_modules.train.trainer import (
 
 TRAIN_KEYS = {f for f in TrainConfig.__dataclass_fields__}
 EVAL_KEYS = {f for f in EvalConfig.__dataclass_fields__}
-NOT_TRAINING = ("resume", "eval", "progress", "logger", "data.cache_dir", "data.workers")
-"""Config entries that leave the trained weights alone: evaluation, logging, where files live."""
+NOT_TRAINING = (
+    "resume",
+    "eval",
+    "progress",
+    "logger",
+    "data.cache_dir",
+    "data.workers",
+    "train.ckpt_every",
+)
+"""Config entries that leave the trained weights alone: evaluation, logging, checkpointing, where
+files live."""
 
 
 def read_metrics(path: Path) -> dict[int, dict[str, float]]:

@@ -56,7 +56,7 @@ class TrainConfig:
     ema_decay: float | None = None  # an exponential moving average of the weights acts and is saved
     val_every: int = 500
     val_batches: int = 8
-    ckpt_every: int = 500
+    ckpt_every: int = 100
     log_every: int = 50
     device: str = "cpu"  # "cuda" trains on the GPU (cuda:LOCAL_RANK under torchrun)
 

@@ -40,7 +40,7 @@ train:               # state's schedule; train/<obs>.yaml changes it for obs=<ob
   ema_decay: null     # e.g. 0.999: act with (and save) a moving average of the weights
   val_every: 500
   val_batches: 8
-  ckpt_every: 500
+  ckpt_every: 100    # a slow run (one thread beside others) loses at most this many steps when killed
   log_every: 50
 
 eval:
