@@ -51,8 +51,8 @@ def main() -> None:
         chosen_decay(args.decay, evaluation.decay, policy.horizon),
         evaluation.replan_every,
     )
-    shaping = {"reward_shaping": True} if args.shaped_reward else {}
-    env = RobosuiteEnv(**{**env_kwargs(cfg, evaluation=True), **shaping})
+    cfg.eval.reward_shaping = args.shaped_reward
+    env = RobosuiteEnv(**env_kwargs(cfg, evaluation=True))
     env.set_seed(args.seed)
     with torch.inference_mode():
         rollout = env.rollout(env.horizon, actor, break_when_any_done=True)

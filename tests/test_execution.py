@@ -122,7 +122,7 @@ def test_run_episodes_saves_videos_of_camera_frames(tmp_path):
     hold = TensorDictModule(
         lambda anchor: anchor.unsqueeze(-2).expand(4, -1), in_keys=[ANCHOR], out_keys=[ACTION_CHUNK]
     )
-    successes, lengths = run_episodes(
+    episodes = run_episodes(
         lambda: RobosuiteEnv("Lift", cameras=["agentview"], image_size=32, horizon=5),
         lambda: TemporalEnsembleActor(hold),
         seeds=[1_000_000, 1_000_001],
@@ -130,7 +130,7 @@ def test_run_episodes_saves_videos_of_camera_frames(tmp_path):
         video_dir=tmp_path,
         video_episodes=1,
     )
-    assert successes == [False, False] and lengths == [5, 5]
+    assert [(e.success, e.length, e.max_reward) for e in episodes] == [(False, 5, 0.0)] * 2
     assert [p.name for p in tmp_path.iterdir()] == ["episode_1000000.mp4"]
     frames = imageio.mimread(tmp_path / "episode_1000000.mp4")
     assert len(frames) == 6 and frames[0].shape == (32, 32, 3)
@@ -163,10 +163,10 @@ def test_evaluation_counts_an_unstable_episode_as_failed_and_goes_on(caplog, tmp
             return td
 
     with caplog.at_level("WARNING", logger="rcp_modules.envs.robosuite_env"):
-        successes, lengths = run_episodes(
+        episodes = run_episodes(
             make_env, HoldThenBreak, seeds=[1_000_000, 1_000_001], progress=False
         )
-    assert successes == [False, False] and lengths == [3, 10]
+    assert [(e.success, e.length) for e in episodes] == [(False, 3), (False, 10)]
     assert "became unstable" in caplog.text
 
 
@@ -187,7 +187,13 @@ def test_evaluation_workers_run_the_episodes_of_one_process(tmp_path):
     )
     torch.manual_seed(0)
     weights = spec.build().state_dict()
-    env_kwargs = {"task": "Lift", "cameras": ["agentview"], "image_size": 32, "horizon": 4}
+    env_kwargs = {
+        "task": "Lift",
+        "cameras": ["agentview"],
+        "image_size": 32,
+        "horizon": 4,
+        "reward_shaping": True,
+    }
     results, videos = {}, {}
     for workers in (1, 2):
         config = EvalConfig(episodes=3, workers=workers, video=True, video_episodes=2)
@@ -202,6 +208,28 @@ def test_evaluation_workers_run_the_episodes_of_one_process(tmp_path):
         videos[workers] = [np.stack(imageio.mimread(p)) for p in sorted(out.iterdir())]
     assert results[1].seeds == results[2].seeds == [1_000_000, 1_000_001, 1_000_002]
     assert results[1].lengths == results[2].lengths == [4, 4, 4]
+    # Lift's shaped reward pays for reaching, so even a failed episode's maximum is above 0
+    assert results[1].max_rewards == pytest.approx(results[2].max_rewards)
+    assert all(0.0 < r < 1.0 for r in results[1].max_rewards)
+    assert results[1].mean_max_reward == pytest.approx(sum(results[1].max_rewards) / 3)
     assert not np.array_equal(videos[1][0], videos[1][1])  # the seeds start apart
     for one, two in zip(videos[1], videos[2], strict=True):
         assert np.abs(one.astype(int) - two.astype(int)).max() <= 2
+
+
+def test_merged_results_keep_each_seeds_episode_in_seed_order():
+    """Per-rank results (disjoint seeds, any order) merge into one, each episode with its seed."""
+    from rcp_modules.train.evaluation import Episode, EvalResult, merge_results
+
+    odd = EvalResult.from_episodes([3, 1], [Episode(True, 5, 1.0), Episode(False, 9, 0.25)])
+    even = EvalResult.from_episodes([2], [Episode(False, 7, 0.5)])
+    merged = merge_results([odd, even], [1, 2, 3])
+    assert merged.episodes() == [
+        Episode(False, 9, 0.25),
+        Episode(False, 7, 0.5),
+        Episode(True, 5, 1.0),
+    ]
+    assert (merged.success_rate, merged.mean_episode_length) == (pytest.approx(1 / 3), 7.0)
+    assert merged.mean_max_reward == pytest.approx(0.5833, abs=1e-4)
+    with pytest.raises(ValueError, match=r"no result for evaluation seeds \[4\]"):
+        merge_results([odd, even], [1, 2, 3, 4])

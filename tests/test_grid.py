@@ -186,6 +186,40 @@ def test_a_cell_evaluated_with_another_default_is_evaluated_again(tmp_path):
     assert (chosen["decay"], chosen["execution"]) == (0.5, "receding")
 
 
+def test_a_grid_with_shaped_rewards_records_and_summarises_each_episodes_maximum(tmp_path):
+    """``eval.reward_shaping=true`` is recorded as how the cells were evaluated (a record without
+    it is evaluated again); the records keep each episode's maximum, the table gets its mean."""
+    shaped = evaluation_for(["eval.reward_shaping=true"])
+    assert shaped == {**evaluation_for(), "reward_shaping": True}
+
+    class ShapedRecipe(FakeRecipe):
+        def __call__(self, argv, log, cwd, threads):
+            status = super().__call__(argv, log, cwd, threads)
+            run_dir = next(a for a in argv if a.startswith("hydra.run.dir=")).split("=", 1)[1]
+            path = Path(cwd) / run_dir / "results.json"
+            results = json.loads(path.read_text())
+            results["episodes"]["max_reward"] = [1.0, 0.25, 0.5]
+            path.write_text(json.dumps(results))
+            return status
+
+    grid = make_grid(tmp_path, ShapedRecipe(tmp_path), overrides=["eval.reward_shaping=true"])
+    summary = grid.run(cells(["Lift"], ["rcp"], [0]), log=lambda _: None)
+    (cell,) = summary["cells"]
+    assert cell["max_reward"] == [1.0, 0.25, 0.5]
+    (group,) = summary["groups"]
+    assert group["mean_max_reward"] == pytest.approx(1.75 / 3)
+    table = (tmp_path / "docs" / "grid.md").read_text()
+    assert "mean max shaped reward |" in table and "| 0.583 |" in table
+    # without shaping a reward's maximum is the success again: neither kept nor shown
+    plain = [record("Lift", "rcp", 0, [True, False])]
+    assert "mean_max_reward" not in summarize(plain)[0]
+    markdown = summary_markdown(
+        {"title": "t", "machines": [], "episodes_per_cell": 2, "eval_seed_offset": 1,
+         "groups": summarize(plain), "paired": [], "cells": []}
+    )  # fmt: skip
+    assert "shaped" not in markdown
+
+
 def test_the_decay_is_resolved_for_each_runs_chunk_length():
     """``eval.decay=null`` records ``1.6 / H``: 0.1 at the default H = 16, as the report grid's
     records say, so none of them is evaluated again; another H acts (and records) otherwise."""

@@ -97,11 +97,19 @@ def test_tiny_end_to_end_run_writes_all_outputs(tmp_path):
         f"resume={run_dir / 'checkpoint.pt'}",
         f"hydra.run.dir={resumed_dir}",
         "eval.backend=onnx",  # and evaluates through onnxruntime, in the 2 worker processes
+        "eval.reward_shaping=true",  # with robosuite's shaped reward
     ]
     done = subprocess.run(resume, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     resumed = json.loads((resumed_dir / "results.json").read_text())
     assert resumed["train_steps"] == 8 and resumed["backend"] == "onnx"
+    assert resumed["evaluation"]["reward_shaping"] is True
+    assert "reward_shaping" not in results["evaluation"]
+    # Lift's shaped reward pays for reaching: a failed episode's maximum is above 0
+    maxima = resumed["episodes"]["max_reward"]
+    assert len(maxima) == 2 and all(0 < r <= 1 for r in maxima)
+    assert resumed["mean_max_reward"] == pytest.approx(sum(maxima) / 2)
+    assert "mean max shaped reward" in done.stdout
     assert resumed["episodes"]["seeds"] == results["episodes"]["seeds"]
     assert resumed["onnx"]["max_abs_err"] <= 1e-4
     assert (resumed_dir / "policy.onnx").is_file() and (resumed_dir / "policy.json").is_file()

@@ -263,6 +263,10 @@ def test_a_robomimic_layout_file_gives_the_run_its_env(robomimic_file):
     assert list(cfg.env.object_keys) == ["object-state"]
     kwargs = recipe.env_kwargs(cfg)
     assert kwargs["controller_configs"]["type"] == "OSC_POSE" and kwargs["reward_shaping"] is False
+    # eval.reward_shaping turns the evaluation env's shaped reward on over the file's False
+    cfg.eval.reward_shaping = True
+    assert recipe.env_kwargs(cfg, evaluation=True)["reward_shaping"] is True
+    assert recipe.env_kwargs(cfg)["reward_shaping"] is False
     # the user may name the object key as the file does
     named = config(f"data.path={robomimic_file}", "env.object_keys=[object]")
     assert list(configure_from_dataset(named, {"env.object_keys"}).env.object_keys) == [

@@ -8,7 +8,7 @@ import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import torch
 from tensordict.nn import TensorDictModuleBase
@@ -36,6 +36,15 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     return max(0.0, min(p, centre - half)), min(1.0, max(p, centre + half))  # rounding: 100/100
 
 
+class Episode(NamedTuple):
+    """One evaluation episode: solved or not, its steps, and the largest reward of a step (with
+    ``eval.reward_shaping``, robosuite's shaped reward: how far a failed episode got)."""
+
+    success: bool
+    length: int
+    max_reward: float
+
+
 @dataclass
 class EvalResult:
     success_rate: float
@@ -43,26 +52,33 @@ class EvalResult:
     ci95_high: float
     n_episodes: int
     mean_episode_length: float
+    mean_max_reward: float
     successes: list[bool]
     lengths: list[int]
+    max_rewards: list[float]
     seeds: list[int]
 
     @classmethod
-    def from_episodes(
-        cls, seeds: Sequence[int], successes: Sequence[bool], lengths: Sequence[int]
-    ) -> EvalResult:
-        n = len(successes)
+    def from_episodes(cls, seeds: Sequence[int], episodes: Sequence[Episode]) -> EvalResult:
+        n = len(episodes)
+        successes = [bool(e.success) for e in episodes]
         low, high = wilson_interval(sum(successes), n)
         return cls(
             success_rate=sum(successes) / n,
             ci95_low=low,
             ci95_high=high,
             n_episodes=n,
-            mean_episode_length=sum(lengths) / n,
-            successes=list(map(bool, successes)),
-            lengths=list(map(int, lengths)),
+            mean_episode_length=sum(e.length for e in episodes) / n,
+            mean_max_reward=sum(e.max_reward for e in episodes) / n,
+            successes=successes,
+            lengths=[int(e.length) for e in episodes],
+            max_rewards=[float(e.max_reward) for e in episodes],
             seeds=list(map(int, seeds)),
         )
+
+    def episodes(self) -> list[Episode]:
+        """The episodes, in seed order."""
+        return list(map(Episode, self.successes, self.lengths, self.max_rewards))
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -106,9 +122,9 @@ class EpisodeRunner:
         )
         self.actor = make_actor()
 
-    def run(self, seed: int, video_dir: Path | None = None) -> tuple[bool, int]:
-        """One episode from ``seed``: its success and length; with ``video_dir`` and a camera,
-        saves ``<video_dir>/episode_<seed>.mp4`` (the first camera's observation frames)."""
+    def run(self, seed: int, video_dir: Path | None = None) -> Episode:
+        """One episode from ``seed``; with ``video_dir`` and a camera, saves
+        ``<video_dir>/episode_<seed>.mp4`` (the first camera's observation frames)."""
         self.env.set_seed(int(seed))
         if hasattr(self.actor, "reset"):
             self.actor.reset()
@@ -121,7 +137,11 @@ class EpisodeRunner:
                 [rollout[OBSERVATION, self.camera], rollout["next", OBSERVATION, self.camera][-1:]]
             )
             save_video(frames, Path(video_dir) / f"episode_{seed}.mp4")
-        return bool(rollout["next", SUCCESS].any()), rollout.shape[0]
+        return Episode(
+            bool(rollout["next", SUCCESS].any()),
+            rollout.shape[0],
+            rollout["next", "reward"].max().item(),
+        )
 
     def close(self) -> None:
         self.env.close()
@@ -134,24 +154,22 @@ def run_episodes(
     progress: bool = True,
     video_dir: Path | None = None,
     video_episodes: int = 3,
-) -> tuple[list[bool], list[int]]:
-    """Run one episode per seed; returns per-episode success and length.
+) -> list[Episode]:
+    """Run one episode per seed, in order.
 
     With ``video_dir`` and a rendered camera, the first ``video_episodes`` episodes are saved as
     ``<video_dir>/episode_<seed>.mp4`` (the first camera's observation frames).
     """
     runner = EpisodeRunner(make_env, make_actor)
-    successes, lengths = [], []
+    episodes = []
     try:
         bar = tqdm(seeds, desc="evaluation", unit="episode", disable=not progress)
         for i, seed in enumerate(bar):
-            success, length = runner.run(seed, video_dir if i < video_episodes else None)
-            successes.append(success)
-            lengths.append(length)
-            bar.set_postfix(success=f"{sum(successes)}/{len(successes)}")
+            episodes.append(runner.run(seed, video_dir if i < video_episodes else None))
+            bar.set_postfix(success=f"{sum(e.success for e in episodes)}/{len(episodes)}")
     finally:
         runner.close()
-    return successes, lengths
+    return episodes
 
 
 DECAY_TIMES_HORIZON = 1.6
@@ -214,6 +232,7 @@ class EvalConfig:
     backend: str = "torch"
     quantize: str | None = None  # with backend onnx: act with the int8 graph
     parent_latents: bool = True  # RCP: False gives every level the null latent (segment_ratio=1.0)
+    reward_shaping: bool = False  # robosuite's shaped reward: each episode's maximum, its stage
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -248,9 +267,10 @@ class EvalConfig:
 
 EVALUATION_SETTINGS = ("execution", "decay", "replan_every")
 """The eval.* fields that decide how a checkpoint acts, beside its seeds and episodes."""
-EVALUATION_OPTIONS = {"parent_latents": True}
-"""Later eval.* fields that decide how a checkpoint acts, with their defaults: recorded only when
-set otherwise, so a record written before a field existed reads as acting with its default."""
+EVALUATION_OPTIONS = {"parent_latents": True, "reward_shaping": False}
+"""Later eval.* fields that decide how a checkpoint acts or what its episodes record, with their
+defaults: recorded only when set otherwise, so a record written before a field existed reads as
+evaluated with its default."""
 
 
 def evaluation_settings(config: EvalConfig | Any) -> dict:
@@ -328,7 +348,7 @@ def _start_worker(spec, state_dict, env_kwargs, config, onnx_path) -> None:
     )
 
 
-def _worker_episode(seed: int, video_dir: Path | None) -> tuple[bool, int]:
+def _worker_episode(seed: int, video_dir: Path | None) -> Episode:
     return _WORKER_RUNNER.run(seed, video_dir)
 
 
@@ -360,7 +380,7 @@ def evaluate_policy(
     video_dir = video_dir if config.video else None
     workers = min(config.workers, len(seeds))
     if workers == 1:
-        successes, lengths = run_episodes(
+        episodes = run_episodes(
             lambda: RobosuiteEnv(**env_kwargs),
             lambda: _make_actor(spec, state_dict, config, onnx_path, threads=None),
             seeds,
@@ -368,7 +388,7 @@ def evaluate_policy(
             video_dir,
             config.video_episodes,
         )
-        return EvalResult.from_episodes(seeds, successes, lengths)
+        return EvalResult.from_episodes(seeds, episodes)
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from concurrent.futures.process import BrokenProcessPool
@@ -393,7 +413,7 @@ def evaluate_policy(
                     by_seed[episodes[done]] = done.result()
                     bar.update()
                     bar.set_postfix(
-                        success=f"{sum(ok for ok, _ in by_seed.values())}/{len(by_seed)}"
+                        success=f"{sum(e.success for e in by_seed.values())}/{len(by_seed)}"
                     )
     except BrokenProcessPool as error:
         raise RuntimeError(
@@ -401,21 +421,15 @@ def evaluate_policy(
             f"running seeds {seeds[0]}..{seeds[-1]}; no result was written. Rerun with "
             "eval.workers=1 to see the failing episode's error in this process"
         ) from error
-    return EvalResult.from_episodes(
-        seeds, [by_seed[s][0] for s in seeds], [by_seed[s][1] for s in seeds]
-    )
+    return EvalResult.from_episodes(seeds, [by_seed[s] for s in seeds])
 
 
 def merge_results(parts: Sequence[EvalResult], seeds: Sequence[int]) -> EvalResult:
     """One result over ``seeds`` from results on disjoint subsets of them (e.g. one per rank)."""
     by_seed = {}
     for part in parts:
-        by_seed.update(
-            {s: (ok, n) for s, ok, n in zip(part.seeds, part.successes, part.lengths, strict=True)}
-        )
+        by_seed.update(zip(part.seeds, part.episodes(), strict=True))
     missing = sorted(set(seeds) - set(by_seed))
     if missing:
         raise ValueError(f"no result for evaluation seeds {missing[:5]}")
-    return EvalResult.from_episodes(
-        seeds, [by_seed[s][0] for s in seeds], [by_seed[s][1] for s in seeds]
-    )
+    return EvalResult.from_episodes(seeds, [by_seed[s] for s in seeds])

@@ -203,7 +203,16 @@ def cell_record(
         "execution": results.get("execution", "ensemble"),
         "eval_seeds": results["episodes"]["seeds"],
         "success": [bool(s) for s in results["episodes"]["success"]],
+        **shaped_rewards(results),
     }
+
+
+def shaped_rewards(results: dict[str, Any]) -> dict[str, list[float]]:
+    """``{"max_reward": [...]}``, each episode's largest shaped reward, for a run evaluated with
+    ``eval.reward_shaping`` (else nothing: a sparse reward's maximum is its success)."""
+    if not recorded_evaluation(results).get("reward_shaping"):
+        return {}
+    return {"max_reward": results["episodes"]["max_reward"]}
 
 
 class Grid:

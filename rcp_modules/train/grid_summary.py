@@ -80,9 +80,19 @@ def summarize(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                 "ci95_low": low,
                 "ci95_high": high,
                 "mean_train_wall_s": sum(r["train_wall_s"] for r in group) / len(group),
+                **mean_max_reward(group),
             }
         )
     return out
+
+
+def mean_max_reward(group: Sequence[dict[str, Any]]) -> dict[str, float]:
+    """``{"mean_max_reward": ...}`` over every episode of records that all have their shaped
+    rewards (``eval.reward_shaping``), else nothing."""
+    if not group or not all("max_reward" in r for r in group):
+        return {}
+    rewards = [v for r in group for v in r["max_reward"]]
+    return {"mean_max_reward": sum(rewards) / len(rewards)}
 
 
 def paired_differences(
@@ -210,10 +220,25 @@ def failed_seeds(record: dict[str, Any]) -> list[int]:
 
 def summary_markdown(summary: dict[str, Any]) -> str:
     """The grid as markdown: success per task and policy, paired differences, every command."""
+    shaped = any("mean_max_reward" in g for g in summary["groups"])
     table = markdown_table(
-        ["task", "policy", *GROUP_COLUMNS],
-        [[g["task"], g["policy"], *group_cells(g)] for g in summary["groups"]],
+        ["task", "policy", *GROUP_COLUMNS, *(["mean max shaped reward"] if shaped else [])],
+        [
+            [
+                g["task"],
+                g["policy"],
+                *group_cells(g),
+                *([f"{g['mean_max_reward']:.3f}" if "mean_max_reward" in g else ""] * shaped),
+            ]
+            for g in summary["groups"]
+        ],
     )
+    if shaped:
+        table += (
+            "\n\nMean max shaped reward: each episode's largest step reward with robosuite's "
+            "reward shaping (`eval.reward_shaping=true`), averaged over the episodes: how far "
+            "the episodes got, failed ones included (robosuite scales it to 1.0 at success)."
+        )
     paired = markdown_table(
         [
             "task",

@@ -224,14 +224,16 @@ def dataset_observations(
 
 
 def env_kwargs(cfg: DictConfig, evaluation: bool = False) -> dict[str, Any]:
-    """``RobosuiteEnv`` arguments of the run (``eval.horizon`` replaces the horizon for evaluation).
+    """``RobosuiteEnv`` arguments of the run; for ``evaluation``, ``eval.horizon`` replaces the
+    horizon and ``eval.reward_shaping`` turns robosuite's shaped reward on.
 
     A run on a dataset file also passes the file's control frequency, controller config and
     other ``robosuite.make`` arguments (:func:`configure_from_dataset` puts them in ``env``).
     """
+    evaluating = cfg.get("eval") if evaluation else None
     horizon = cfg.env.horizon
-    if evaluation and cfg.get("eval") is not None and cfg.eval.get("horizon"):
-        horizon = cfg.eval.horizon
+    if evaluating is not None and evaluating.get("horizon"):
+        horizon = evaluating.horizon
     kwargs = {
         "task": cfg.env.name,
         "robot": cfg.env.robot,
@@ -247,6 +249,8 @@ def env_kwargs(cfg: DictConfig, evaluation: bool = False) -> dict[str, Any]:
         kwargs["controller_configs"] = OmegaConf.to_container(cfg.env.controller_configs)
     if cfg.env.get("robosuite_kwargs"):
         kwargs.update(OmegaConf.to_container(cfg.env.robosuite_kwargs))
+    if evaluating is not None and evaluating.get("reward_shaping"):
+        kwargs["reward_shaping"] = True  # over a dataset's own reward_shaping=False
     return kwargs
 
 
@@ -450,6 +454,7 @@ def run(
         "ci95_high": result.ci95_high,
         "n_episodes": result.n_episodes,
         "mean_episode_length": result.mean_episode_length,
+        "mean_max_reward": result.mean_max_reward,
         "train_steps": trainer.step,
         "train_wall_s": round(trainer.wall_s, 1),
         "eval_wall_s": round(time.perf_counter() - start, 1),
@@ -466,7 +471,12 @@ def run(
         "global_batch_size": train_cfg.batch_size * dist.world_size,
         "demos": str(path),
         "n_train_windows": len(train),
-        "episodes": {"seeds": result.seeds, "success": result.successes, "length": result.lengths},
+        "episodes": {
+            "seeds": result.seeds,
+            "success": result.successes,
+            "length": result.lengths,
+            "max_reward": result.max_rewards,
+        },
     }
     if export is not None:
         latency = export["latency_batch1"]
@@ -483,6 +493,13 @@ def run(
     return results
 
 
+def shaped_reward_summary(results: dict[str, Any]) -> str:
+    """``, mean max shaped reward ...`` for a run evaluated with ``eval.reward_shaping``."""
+    if not results.get("evaluation", {}).get("reward_shaping"):
+        return ""
+    return f", mean max shaped reward {results['mean_max_reward']:.3f}"
+
+
 def summary(results: dict[str, Any]) -> str:
     return (
         f"{results['env']} obs={results['obs']} policy={results.get('policy', 'rcp')} "
@@ -491,7 +508,8 @@ def summary(results: dict[str, Any]) -> str:
         f"{'+' + results['quantize'] if results.get('quantize') else ''}: success "
         f"{results['success_rate']:.0%} ({sum(results['episodes']['success'])}/{results['n_episodes']}, "
         f"95% CI [{results['ci95_low']:.2f}, {results['ci95_high']:.2f}]), mean episode length "
-        f"{results['mean_episode_length']:.1f}; {results['train_steps']} steps in {results['train_wall_s']:.0f} s, "
+        f"{results['mean_episode_length']:.1f}"
+        f"{shaped_reward_summary(results)}; {results['train_steps']} steps in {results['train_wall_s']:.0f} s, "
         f"evaluation {results['eval_wall_s']:.0f} s"
     )
 
