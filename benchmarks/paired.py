@@ -6,6 +6,8 @@ same evaluation seeds, one pair per episode (e.g. one checkpoint acting two ways
 
 Prints, per task and policy both summaries have, the first grid's pooled success minus the
 second's, a normal-approximation 95% interval over the pairs, and the episodes only one solved.
+``--measure max_reward`` pairs the episodes' largest shaped rewards instead (grids evaluated with
+``eval.reward_shaping=true``): how much further one row's episodes got, for rows that solve few.
 """
 
 from __future__ import annotations
@@ -21,21 +23,34 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("summary", type=Path, help="a grid's summary .json (the first side)")
     parser.add_argument("baseline", type=Path, help="the grid's summary .json it is compared with")
+    parser.add_argument(
+        "--measure",
+        choices=("success", "max_reward"),
+        default="success",
+        help="what is paired per episode: success, or the largest shaped reward",
+    )
     args = parser.parse_args()
     cells = [json.loads(path.read_text())["cells"] for path in (args.summary, args.baseline)]
+    rewards = args.measure == "max_reward"
+    if rewards and not all("max_reward" in r for c in cells for r in c):
+        parser.error("--measure max_reward needs grids evaluated with eval.reward_shaping=true")
+    higher = ("first higher", "second higher") if rewards else ("only the first", "only the second")
     print(
         f"| task | policy | training seeds | pairs | {args.summary.stem} - {args.baseline.stem} "
-        "| 95% CI | only the first | only the second |"
+        f"| 95% CI | {higher[0]} | {higher[1]} |"
     )
     print("|---|---|---|---|---|---|---|---|")
     for task, policy in sorted({(r["task"], r["policy"]) for r in cells[0]}):
         sides = [[r for r in c if (r["task"], r["policy"]) == (task, policy)] for c in cells]
-        paired = paired_between(*sides)
+        paired = paired_between(*sides, measure=args.measure)
         if paired is None:
             continue
+        difference = (
+            f"{paired['mean_difference']:+.3f}" if rewards else f"{paired['mean_difference']:+.1%}"
+        )
         print(
             f"| {task} | {policy} | {', '.join(map(str, paired['training_seeds']))} | "
-            f"{paired['pairs']} | {paired['mean_difference']:+.1%} | "
+            f"{paired['pairs']} | {difference} | "
             f"[{paired['ci95_low']:+.2f}, {paired['ci95_high']:+.2f}] | {paired['a_only']} | "
             f"{paired['b_only']} |"
         )

@@ -505,3 +505,31 @@ def test_paired_between_pairs_two_grids_on_shared_training_and_evaluation_seeds(
     assert (paired["a_only"], paired["b_only"]) == (0, 1)
     assert paired["mean_difference"] == pytest.approx(-1 / 6)
     assert paired_between(null[2:], latents) is None
+
+
+def test_rows_that_solve_nothing_pair_their_episodes_shaped_rewards(tmp_path):
+    """``measure="max_reward"`` pairs each episode's largest shaped reward by evaluation seed;
+    ``benchmarks/paired.py --measure max_reward`` prints it and refuses grids without them."""
+
+    def record(seed, rewards, eval_seeds=(1, 2, 3)):
+        return {"task": "TwoArmHandover", "policy": "rcp", "seed": seed,
+                "eval_seeds": list(eval_seeds), "success": [False] * 3, "max_reward": rewards}  # fmt: skip
+
+    longer = [record(0, [0.75, 0.25, 0.5])]
+    default = [record(0, [0.5, 0.25, 0.125], (3, 2, 1))]  # seed 1: 0.125, seed 3: 0.5
+    paired = paired_between(longer, default, measure="max_reward")
+    assert paired["pairs"] == 3 and (paired["a_only"], paired["b_only"]) == (1, 0)
+    assert paired["mean_difference"] == pytest.approx(0.625 / 3)
+    assert paired_between(longer, default)["mean_difference"] == 0.0  # success: both nothing
+    paths = []
+    for name, records in (("longer", longer), ("default", default)):
+        paths.append(tmp_path / f"{name}.json")
+        paths[-1].write_text(json.dumps({"cells": records}))
+    script = [sys.executable, str(ROOT / "benchmarks" / "paired.py"), *map(str, paths)]
+    done = subprocess.run([*script, "--measure", "max_reward"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert "| TwoArmHandover | rcp | 0 | 3 | +0.208 |" in done.stdout
+    del default[0]["max_reward"]
+    paths[1].write_text(json.dumps({"cells": default}))
+    done = subprocess.run([*script, "--measure", "max_reward"], capture_output=True, text=True)
+    assert done.returncode == 2 and "eval.reward_shaping=true" in done.stderr

@@ -96,13 +96,18 @@ def mean_max_reward(group: Sequence[dict[str, Any]]) -> dict[str, float]:
 
 
 def paired_differences(
-    records: Sequence[dict[str, Any]], policy: str = "rcp", baseline: str = "act"
+    records: Sequence[dict[str, Any]],
+    policy: str = "rcp",
+    baseline: str = "act",
+    measure: str = "success",
 ) -> list[dict[str, Any]]:
     """Per task: ``policy`` minus ``baseline`` on the same evaluation seeds of the same training seed.
 
     Each pair is one evaluation episode of both policies (same training seed, same env seed):
-    the mean difference of success with a normal-approximation 95% interval, and the
-    discordant pairs (episodes only one of the two solved).
+    the mean difference of the episodes' ``measure`` (``success``, or ``max_reward`` of records
+    with shaped rewards) with a normal-approximation 95% interval, and the discordant pairs
+    (``<policy>_only``: episodes where ``policy``'s value is the higher; for success, the
+    episodes only it solved).
     """
     by_key = {(r["task"], r["policy"], r["seed"]): r for r in records}
     out = []
@@ -112,11 +117,11 @@ def paired_differences(
             a, b = by_key.get((task, policy, seed)), by_key.get((task, baseline, seed))
             if a is None or b is None:
                 continue
-            paired = dict(zip(b["eval_seeds"], b["success"], strict=True))
+            paired = dict(zip(b["eval_seeds"], b[measure], strict=True))
             common = [
-                (s, ok) for s, ok in zip(a["eval_seeds"], a["success"], strict=True) if s in paired
+                (s, v) for s, v in zip(a["eval_seeds"], a[measure], strict=True) if s in paired
             ]
-            diffs += [int(ok) - int(paired[s]) for s, ok in common]
+            diffs += [float(v) - float(paired[s]) for s, v in common]
             seeds.append(seed)
         if not diffs:
             continue
@@ -134,19 +139,22 @@ def paired_differences(
                 "mean_difference": mean,
                 "ci95_low": mean - half,
                 "ci95_high": mean + half,
-                f"{policy}_only": diffs.count(1),
-                f"{baseline}_only": diffs.count(-1),
+                f"{policy}_only": sum(d > 0 for d in diffs),
+                f"{baseline}_only": sum(d < 0 for d in diffs),
             }
         )
     return out
 
 
 def paired_between(
-    records: Sequence[dict[str, Any]], baseline: Sequence[dict[str, Any]]
+    records: Sequence[dict[str, Any]],
+    baseline: Sequence[dict[str, Any]],
+    measure: str = "success",
 ) -> dict[str, Any] | None:
     """:func:`paired_differences` of two sets of one task's records (e.g. one policy at two sweep
     values, or one checkpoint acting two ways), on the training and evaluation seeds both have;
-    ``None`` when they share no training seed. ``a_only``/``b_only``: episodes only one solved."""
+    ``None`` when they share no training seed. ``a_only``/``b_only``: episodes only one solved
+    (for ``max_reward``: where its value is the higher)."""
     seeds = {r["seed"] for r in records} & {r["seed"] for r in baseline}
     relabelled = [
         {**r, "policy": side}
@@ -154,7 +162,7 @@ def paired_between(
         for r in group
         if r["seed"] in seeds
     ]
-    paired = paired_differences(relabelled, policy="a", baseline="b")
+    paired = paired_differences(relabelled, policy="a", baseline="b", measure=measure)
     return paired[0] if paired else None
 
 
