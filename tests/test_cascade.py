@@ -171,3 +171,22 @@ def test_in_keys_and_out_keys(actor):
     assert actor.in_keys == [ANCHOR, OBJECT]
     assert actor.out_keys == [ACTION_CHUNK]
     assert isinstance(actor(observation_batch(1)), TensorDict)
+
+
+def test_start_residual_offsets_every_segment_from_its_start():
+    """Same weights with and without ``start_residual``: the root's waypoints differ by the
+    anchor; a child's by its own start, the parent's prediction."""
+    plain = tiny_policy().eval()
+    residual = tiny_policy(start_residual=True).eval()
+    residual.load_state_dict(plain.state_dict())
+    memory, anchor = encoded(plain, observation_batch(3))
+    with torch.no_grad():
+        kv = plain.generator.project_memory(memory)
+        starts = torch.randn(3, 4, ACTION_DIM)
+        ends = torch.randn(3, 4, ACTION_DIM)
+        is_open = torch.tensor([False, False, False, True])
+        offsets, _ = plain.refine(kv, 1, starts, ends, is_open, None)
+        waypoints, _ = residual.refine(kv, 1, starts, ends, is_open, None)
+        torch.testing.assert_close(waypoints, offsets + starts.unsqueeze(2))
+        root = residual.unroll(memory, anchor)[0]  # [3, 1, k, A]
+        torch.testing.assert_close(root, plain.unroll(memory, anchor)[0] + anchor[:, None, None])

@@ -125,6 +125,15 @@ def test_export_rejects_a_depth_the_model_cannot_produce(tmp_path):
     assert not (tmp_path / "bad.onnx").exists()
 
 
+def test_start_residual_cascade_matches_eager(tmp_path):
+    policy = tiny_policy(start_residual=True).eval()
+    runtime = OnnxPolicy(export_onnx(policy, tmp_path / "residual.onnx", 2))
+    inputs = random_observations(policy, 3)
+    with torch.no_grad():
+        expected = policy(*inputs).numpy()
+    np.testing.assert_allclose(runtime.run(*(x.numpy() for x in inputs)), expected, atol=TOLERANCE)
+
+
 @pytest.fixture(scope="module")
 def tiny_runtime(tmp_path_factory):
     policy = tiny_policy().eval()

@@ -153,7 +153,8 @@ class RecursiveCascadePolicy(nn.Module):
             aggregate: whether to compute the latents the children need (not at the last level).
 
         Returns:
-            z-scored waypoints ``[B, N, k, A]`` and the aggregated latents ``[B, N, D]`` (or ``None``).
+            z-scored waypoints ``[B, N, k, A]`` and the aggregated latents ``[B, N, D]`` (or ``None``);
+            with ``config.start_residual`` the decoder's outputs are offsets from ``starts``.
         """
         z = self.generator(
             memory_kv,
@@ -163,7 +164,10 @@ class RecursiveCascadePolicy(nn.Module):
             end_is_open,
             latents,
         )  # [B, N, k, D]
-        return self.decoder(z), self.aggregator(z) if aggregate else None
+        waypoints = self.decoder(z)  # [B, N, k, A]
+        if self.config.start_residual:
+            waypoints = waypoints + starts.unsqueeze(2)
+        return waypoints, self.aggregator(z) if aggregate else None
 
     def unroll(self, memory: Tensor, anchor: Tensor, depth: int | None = None) -> list[Tensor]:
         """Run the cascade from the z-scored anchor ``[B, A]``; z-scored waypoints of every level.

@@ -49,6 +49,7 @@ class RCPConfig:
     )
     camera_trunk: str = "resnet18"  # resnet18 (the paper's) | conv (a CPU-sized CNN, GroupNorm)
     camera_keypoints: int | None = None  # K: one token per camera of K spatial-softmax keypoints
+    start_residual: bool = False  # decode each segment's waypoints as offsets from its start anchor
 
     def __post_init__(self) -> None:
         check_fields(
