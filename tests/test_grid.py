@@ -533,3 +533,38 @@ def test_rows_that_solve_nothing_pair_their_episodes_shaped_rewards(tmp_path):
     paths[1].write_text(json.dumps({"cells": default}))
     done = subprocess.run([*script, "--measure", "max_reward"], capture_output=True, text=True)
     assert done.returncode == 2 and "eval.reward_shaping=true" in done.stderr
+
+
+def test_paired_script_pairs_one_policy_with_another_and_refuses_grids_that_share_nothing(
+    tmp_path,
+):
+    """An ACT row against an RCP row of the same task pairs the two policies; grids with no
+    task and training seed in common exit 2 naming both files."""
+
+    def record(policy, seed, success, task="TwoArmLift"):
+        return {"task": task, "policy": policy, "seed": seed, "eval_seeds": [1, 2, 3, 4],
+                "success": success}  # fmt: skip
+
+    grids = {
+        "act_row": [record("act", 0, [True, True, True, False])],
+        "rcp_row": [record("rcp", 0, [True, False, False, False])],
+        "other_task": [record("rcp", 0, [True] * 4, task="Square")],
+    }
+    for name, records in grids.items():
+        (tmp_path / f"{name}.json").write_text(json.dumps({"cells": records}))
+    script = [sys.executable, str(ROOT / "benchmarks" / "paired.py")]
+    done = subprocess.run(
+        [*script, str(tmp_path / "act_row.json"), str(tmp_path / "rcp_row.json")],
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "| TwoArmLift | act - rcp | 0 | 4 | +50.0% | [" in done.stdout
+    assert done.stdout.rstrip().endswith("| 2 | 0 |")  # two episodes only ACT solved
+    done = subprocess.run(
+        [*script, str(tmp_path / "act_row.json"), str(tmp_path / "other_task.json")],
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 2 and done.stdout == ""
+    assert "no cells pair" in done.stderr and "other_task.json" in done.stderr
