@@ -49,7 +49,7 @@ def main() -> None:
     rows = []
     print("| run | policy | task | demos | executed L2 (mean) | chunk L2, first / last entry |")
     print("|---|---|---|---|---|---|")
-    for path in args.checkpoints:
+    for path, name in zip(args.checkpoints, run_names(args.checkpoints), strict=True):
         policy, payload = load_policy(path)
         cfg = OmegaConf.create(payload["config"])
         if hasattr(policy, "parent_latents"):
@@ -60,7 +60,6 @@ def main() -> None:
         with torch.inference_mode():
             decay = chosen_decay(args.decay, cfg.eval.get("decay"), policy.horizon)
             result = deviation(make_actor(policy), windows, decay, args.bins)
-        name = path.parent.name
         kind = policy_kind(cfg)
         rows.append(
             {
@@ -93,29 +92,43 @@ def main() -> None:
     print(f"\nwrote {args.out.with_suffix('.json')} and .png")
 
 
+def run_names(paths: list[Path]) -> list[str]:
+    """Each checkpoint's run directory name, with its grid's (``grid/run``) where two share one."""
+    names = [path.parent.name for path in paths]
+    return [
+        f"{path.parent.parent.name}/{name}" if names.count(name) > 1 else name
+        for path, name in zip(paths, names, strict=True)
+    ]
+
+
 def save_figure(rows: list[dict], path: Path) -> None:
     """Left: executed deviation against episode progress; right: against the chunk entry. One
-    colour per task, policy and horizon (its training seeds in the legend); ACT dashed."""
+    colour per task, policy, horizon and grid (where runs' names need it: :func:`run_names`), its
+    training seeds in the legend; ACT dashed."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, (left, right) = plt.subplots(1, 2, figsize=(9, 3.2))
-    series: dict[tuple[str, str, int], list[int]] = {}  # (task, policy, H): its rows' seeds
-    keys = [(row["task"], row["policy"], len(row["by_chunk_step"])) for row in rows]
+    series: dict[tuple[str, str, int, str], list[int]] = {}  # (task, policy, H, grid): seeds
+    keys = [
+        (row["task"], row["policy"], len(row["by_chunk_step"]), row["run"].rpartition("/")[0])
+        for row in rows
+    ]
     for key, row in zip(keys, rows, strict=True):
         series.setdefault(key, []).append(row["seed"])
     labelled = set()
     for key, row in zip(keys, rows, strict=True):
-        task, policy, horizon = key
+        task, policy, horizon, grid = key
         seeds = ", ".join(map(str, series[key]))
+        grid = f", {grid}" if grid else ""
         style = {
             "color": f"C{list(series).index(key)}",
             "linestyle": "-" if policy == "rcp" else "--",
             "label": None
             if key in labelled
-            else f"{policy.upper()}, H={horizon}, {task} ({seeds})",
+            else f"{policy.upper()}, H={horizon}, {task} ({seeds}){grid}",
         }
         labelled.add(key)
         bins = len(row["by_progress"])

@@ -49,3 +49,59 @@ def test_ensembled_actions_weight_the_oldest_prediction_most():
     w_old, w_new = 1.0, math.exp(-1.0)  # exp(-m * i), i = 0 the oldest prediction
     expected = (w_old * 1.0 + w_new * 3.0) / (w_old + w_new)
     torch.testing.assert_close(actions, torch.tensor([[1.0], [expected]]))
+
+
+def test_runs_of_one_cell_name_from_two_grids_keep_apart_in_table_and_figure(tmp_path, monkeypatch):
+    """Two grids' ``TwoArmLift_rcp_seed0`` (e.g. a default and a tuning row) are told apart by
+    their grid's name, in the rows and in the figure's legend; unique names stay short."""
+    import importlib.util
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "deviation.py"
+    spec = importlib.util.spec_from_file_location("deviation_script", script)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    paths = [
+        Path("outputs/default/TwoArmLift_rcp_seed0/checkpoint.pt"),
+        Path("outputs/residual/TwoArmLift_rcp_seed0/checkpoint.pt"),
+        Path("outputs/success/Square_act_seed0/checkpoint.pt"),
+    ]
+    names = module.run_names(paths)
+    assert names == [
+        "default/TwoArmLift_rcp_seed0",
+        "residual/TwoArmLift_rcp_seed0",
+        "Square_act_seed0",
+    ]
+    labels = []
+
+    class Axes:
+        def plot(self, *args, label=None, **kwargs):
+            labels.append(label)
+
+        def __getattr__(self, name):
+            return lambda *args, **kwargs: None
+
+    rows = [
+        {
+            "run": name,
+            "task": task,
+            "policy": policy,
+            "seed": 0,
+            "by_progress": [0.1, 0.2],
+            "by_chunk_step": [0.1] * 16,
+        }
+        for name, task, policy in zip(
+            names, ["TwoArmLift", "TwoArmLift", "Square"], ["rcp", "rcp", "act"], strict=True
+        )
+    ]
+    import matplotlib.pyplot as plt
+
+    figure = plt.figure()
+    monkeypatch.setattr(plt, "subplots", lambda *args, **kwargs: (figure, (Axes(), Axes())))
+    module.save_figure(rows, tmp_path / "deviation.png")
+    legend = {label for label in labels if label}
+    assert legend == {
+        "RCP, H=16, TwoArmLift (0), default",
+        "RCP, H=16, TwoArmLift (0), residual",
+        "ACT, H=16, Square (0)",
+    }
