@@ -32,12 +32,13 @@ from rcp_modules.train.recipe import demo_file, observation_names, policy_kind
 from rcp_modules.train.trainer import load_policy, make_actor
 
 ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_OUT = ROOT / "docs" / "results" / "deviation"
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("checkpoints", nargs="+", type=Path)
-    parser.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "deviation")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
     parser.add_argument("--bins", type=int, default=20)
     parser.add_argument(
         "--null-parent-latents",
@@ -84,6 +85,8 @@ def main() -> None:
         command += " --null-parent-latents"
     if args.decay != RUN_DECAY:
         command += f" --decay {'null' if args.decay is None else args.decay}"
+    if args.out != DEFAULT_OUT:
+        command += f" --out {args.out}"
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.with_suffix(".json").write_text(
         json.dumps({"machine": header, "command": command, "rows": rows}, indent=2) + "\n"
