@@ -104,16 +104,10 @@ def run_names(paths: list[Path]) -> list[str]:
     ]
 
 
-def save_figure(rows: list[dict], path: Path) -> None:
-    """Left: executed deviation against episode progress; right: against the chunk entry. One
-    colour per task, policy, horizon and grid (where runs' names need it: :func:`run_names`), its
-    training seeds in the legend; ACT dashed."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (left, right) = plt.subplots(1, 2, figsize=(9, 3.2))
+def series_styles(rows: list[dict]) -> list[dict]:
+    """Each row's line style: one colour per task, policy, horizon and grid (where runs' names
+    need it: :func:`run_names`), its training seeds in the legend (on the series' first line
+    only); ACT dashed."""
     series: dict[tuple[str, str, int, str], list[int]] = {}  # (task, policy, H, grid): seeds
     keys = [
         (row["task"], row["policy"], len(row["by_chunk_step"]), row["run"].rpartition("/")[0])
@@ -121,19 +115,32 @@ def save_figure(rows: list[dict], path: Path) -> None:
     ]
     for key, row in zip(keys, rows, strict=True):
         series.setdefault(key, []).append(row["seed"])
-    labelled = set()
-    for key, row in zip(keys, rows, strict=True):
+    styles, labelled = [], set()
+    for key in keys:
         task, policy, horizon, grid = key
         seeds = ", ".join(map(str, series[key]))
-        grid = f", {grid}" if grid else ""
-        style = {
-            "color": f"C{list(series).index(key)}",
-            "linestyle": "-" if policy == "rcp" else "--",
-            "label": None
-            if key in labelled
-            else f"{policy.upper()}, H={horizon}, {task} ({seeds}){grid}",
-        }
+        label = f"{policy.upper()}, H={horizon}, {task} ({seeds}){f', {grid}' if grid else ''}"
+        styles.append(
+            {
+                "color": f"C{list(series).index(key)}",
+                "linestyle": "-" if policy == "rcp" else "--",
+                "label": None if key in labelled else label,
+            }
+        )
         labelled.add(key)
+    return styles
+
+
+def save_figure(rows: list[dict], path: Path) -> None:
+    """Left: executed deviation against episode progress; right: against the chunk entry, in
+    :func:`series_styles`."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (left, right) = plt.subplots(1, 2, figsize=(9, 3.2))
+    for row, style in zip(rows, series_styles(rows), strict=True):
         bins = len(row["by_progress"])
         left.plot([(i + 0.5) / bins for i in range(bins)], row["by_progress"], **style)
         right.plot(range(len(row["by_chunk_step"])), row["by_chunk_step"], **style)

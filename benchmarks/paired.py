@@ -56,7 +56,7 @@ def main() -> None:
         rows.append(
             f"| {task} | {label} | {', '.join(map(str, paired['training_seeds']))} | "
             f"{paired['pairs']} | {difference} | "
-            f"[{paired['ci95_low']:+.2f}, {paired['ci95_high']:+.2f}] | {paired['a_only']} | "
+            f"[{paired['ci95_low']:+.3f}, {paired['ci95_high']:+.3f}] | {paired['a_only']} | "
             f"{paired['b_only']} |"
         )
     if not rows:

@@ -51,7 +51,7 @@ def test_ensembled_actions_weight_the_oldest_prediction_most():
     torch.testing.assert_close(actions, torch.tensor([[1.0], [expected]]))
 
 
-def test_runs_of_one_cell_name_from_two_grids_keep_apart_in_table_and_figure(tmp_path, monkeypatch):
+def test_runs_of_one_cell_name_from_two_grids_keep_apart_in_table_and_figure(tmp_path):
     """Two grids' ``TwoArmLift_rcp_seed0`` (e.g. a default and a tuning row) are told apart by
     their grid's name, in the rows and in the figure's legend; unique names stay short."""
     import importlib.util
@@ -72,33 +72,16 @@ def test_runs_of_one_cell_name_from_two_grids_keep_apart_in_table_and_figure(tmp
         "residual/TwoArmLift_rcp_seed0",
         "Square_act_seed0",
     ]
-    labels = []
-
-    class Axes:
-        def plot(self, *args, label=None, **kwargs):
-            labels.append(label)
-
-        def __getattr__(self, name):
-            return lambda *args, **kwargs: None
-
     rows = [
-        {
-            "run": name,
-            "task": task,
-            "policy": policy,
-            "seed": 0,
-            "by_progress": [0.1, 0.2],
-            "by_chunk_step": [0.1] * 16,
-        }
+        {"run": name, "task": task, "policy": policy, "seed": 0,
+         "by_progress": [0.1, 0.2], "by_chunk_step": [0.1] * 16}
         for name, task, policy in zip(
             names, ["TwoArmLift", "TwoArmLift", "Square"], ["rcp", "rcp", "act"], strict=True
         )
-    ]
-    import matplotlib.pyplot as plt
-
-    figure = plt.figure()
-    monkeypatch.setattr(plt, "subplots", lambda *args, **kwargs: (figure, (Axes(), Axes())))
+    ]  # fmt: skip
+    labels = [style["label"] for style in module.series_styles(rows)]
     module.save_figure(rows, tmp_path / "deviation.png")
+    assert (tmp_path / "deviation.png").stat().st_size > 0
     legend = {label for label in labels if label}
     assert legend == {
         "RCP, H=16, TwoArmLift (0), default",
