@@ -190,3 +190,40 @@ def test_start_residual_offsets_every_segment_from_its_start():
         torch.testing.assert_close(waypoints, offsets + starts.unsqueeze(2))
         root = residual.unroll(memory, anchor)[0]  # [3, 1, k, A]
         torch.testing.assert_close(root, plain.unroll(memory, anchor)[0] + anchor[:, None, None])
+
+
+def test_residual_dims_offset_only_the_named_action_dims():
+    """With ``residual_dims`` naming the arm, the gripper (last) decodes as without offsets."""
+    arm = tuple(range(ACTION_DIM - 1))
+    plain = tiny_policy().eval()
+    residual = tiny_policy(start_residual=True, residual_dims=list(arm)).eval()
+    residual.load_state_dict(plain.state_dict())
+    memory, _ = encoded(plain, observation_batch(3))
+    with torch.no_grad():
+        kv = plain.generator.project_memory(memory)
+        starts = torch.randn(3, 4, ACTION_DIM)
+        ends = torch.randn(3, 4, ACTION_DIM)
+        is_open = torch.tensor([False, False, False, True])
+        offsets, _ = plain.refine(kv, 1, starts, ends, is_open, None)  # [3, 4, k, A]
+        waypoints, _ = residual.refine(kv, 1, starts, ends, is_open, None)
+    torch.testing.assert_close(waypoints[..., -1], offsets[..., -1])
+    torch.testing.assert_close(waypoints[..., :-1], offsets[..., :-1] + starts[:, :, None, :-1])
+    assert residual.config.residual_dims == arm
+    switched_off = tiny_policy(residual_dims=list(arm)).eval()  # start_residual=False
+    switched_off.load_state_dict(plain.state_dict())
+    with torch.no_grad():
+        unchanged, _ = switched_off.refine(kv, 1, starts, ends, is_open, None)
+    torch.testing.assert_close(unchanged, offsets)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        ({"start_residual": True, "residual_dims": []}, "non-empty"),
+        ({"start_residual": True, "residual_dims": [-1]}, "action dims >= 0"),
+        ({"start_residual": True, "residual_dims": [0, ACTION_DIM]}, "index the 8 action dims"),
+    ],
+)
+def test_residual_dims_refuse_what_they_cannot_offset(overrides, message):
+    with pytest.raises(ValueError, match=message):
+        tiny_policy(**overrides)

@@ -285,6 +285,29 @@ def test_the_checkpoint_interval_is_not_a_training_setting(tmp_path):
     assert grid.changed_training(Cell("Lift", "rcp", 0), older) == ["train.steps"]
 
 
+def test_a_record_from_before_its_task_set_an_rcp_default_is_outdated(tmp_path):
+    """``env.rcp_defaults`` is a key the old record lacks, so the settings alone do not tell;
+    the architecture they build does, for RCP, and ACT's cell of the task stays finished."""
+    records = make_grid(tmp_path, FakeRecipe(tmp_path)).run(
+        cells(["TwoArmLift"], ["rcp", "act"], [0]), log=lambda _: None
+    )["cells"]
+    grid = make_grid(tmp_path, FakeRecipe(tmp_path))
+    changed = {}
+    for record in records:
+        env = {k: v for k, v in record["training"]["env"].items() if k != "rcp_defaults"}
+        older = {**record, "training": {**record["training"], "env": env}}
+        cell = Cell("TwoArmLift", record["policy"], 0)
+        assert grid.changed_training(cell, record) == []
+        changed[record["policy"]] = grid.changed_training(cell, older)
+    assert changed == {
+        "rcp": [
+            "architecture.RCPConfig.residual_dims",
+            "architecture.RCPConfig.start_residual",
+        ],
+        "act": [],
+    }
+
+
 def test_a_cell_training_again_beside_an_older_summary_record_is_not_finished(tmp_path):
     """Another process (a sweep reusing the report grid's cells) must not take the summary's
     record of the old training for the run now in the cell's directory."""

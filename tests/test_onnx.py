@@ -125,8 +125,9 @@ def test_export_rejects_a_depth_the_model_cannot_produce(tmp_path):
     assert not (tmp_path / "bad.onnx").exists()
 
 
-def test_start_residual_cascade_matches_eager(tmp_path):
-    policy = tiny_policy(start_residual=True).eval()
+@pytest.mark.parametrize("residual_dims", [None, [0, 1, 2, 4, 5, 6]])
+def test_start_residual_cascade_matches_eager(tmp_path, residual_dims):
+    policy = tiny_policy(start_residual=True, residual_dims=residual_dims).eval()
     runtime = OnnxPolicy(export_onnx(policy, tmp_path / "residual.onnx", 2))
     inputs = random_observations(policy, 3)
     with torch.no_grad():

@@ -599,6 +599,23 @@ def test_runs_that_need_the_same_demos_collect_them_once(tmp_path, monkeypatch):
     assert len(calls) == 1 and len(set(paths)) == 1 and paths[0].read_bytes() == b"demos"
 
 
+def test_a_task_sets_rcp_defaults_that_model_overrides_replace():
+    from hydra import compose, initialize_config_dir
+
+    from rcp_modules.train.recipe import model_config
+
+    with initialize_config_dir(str(ROOT / "recipes" / "config"), version_base=None):
+        two_arm = compose("bc_rcp", ["env=TwoArmLift"])
+        turned_off = compose("bc_rcp", ["env=TwoArmLift", "+model.overrides.start_residual=false"])
+        lift = compose("bc_rcp", ["env=Lift"])
+        act = compose("bc_act", ["env=TwoArmLift"])
+    arms = (0, 1, 2, 3, 4, 5, 6, 8, 9, 10, 11, 12, 13, 14)  # each gripper (7, 15) left absolute
+    assert model_config(two_arm).start_residual and model_config(two_arm).residual_dims == arms
+    assert not model_config(turned_off).start_residual
+    assert not model_config(lift).start_residual and model_config(lift).residual_dims is None
+    assert not hasattr(model_config(act), "start_residual")
+
+
 def test_the_camera_trunk_and_tokens_come_from_the_obs_group():
     from hydra import compose, initialize_config_dir
 

@@ -22,6 +22,19 @@ from rcp_modules.policy.tree import CascadeTree
 from rcp_modules.policy.validation import check_batch, check_input, missing_keys_error
 
 
+def residual_mask(config: RCPConfig, action_dim: int) -> Tensor:
+    """``[A]``: 1 where a decoded waypoint is an offset from its segment's start, else 0."""
+    dims = config.residual_dims
+    if dims is not None and max(dims) >= action_dim:
+        raise ValueError(
+            f"RCPConfig.residual_dims must index the {action_dim} action dims, got {list(dims)}"
+        )
+    mask = torch.zeros(action_dim)
+    if config.start_residual:
+        mask[slice(None) if dims is None else list(dims)] = 1.0
+    return mask
+
+
 class RecursiveCascadePolicy(nn.Module):
     """Raw observations in, raw ``action_chunk`` ``[..., H, A]`` out (``H = config.horizon``).
 
@@ -91,6 +104,9 @@ class RecursiveCascadePolicy(nn.Module):
         )
         self.aggregator = LatentAggregator(d, config.num_heads)
         self.decoder = WaypointDecoder(d, action_dim)
+        self.register_buffer(
+            "residual_mask", residual_mask(config, action_dim), persistent=False
+        )  # [A]
         encoder_keys = self.observation_encoder.in_keys
         self._anchor_input = encoder_keys.index(anchor_key) if anchor_key in encoder_keys else None
 
@@ -154,7 +170,8 @@ class RecursiveCascadePolicy(nn.Module):
 
         Returns:
             z-scored waypoints ``[B, N, k, A]`` and the aggregated latents ``[B, N, D]`` (or ``None``);
-            with ``config.start_residual`` the decoder's outputs are offsets from ``starts``.
+            with ``config.start_residual`` the decoder's outputs are offsets from ``starts`` (in
+            ``config.residual_dims``, or every dim).
         """
         z = self.generator(
             memory_kv,
@@ -166,7 +183,7 @@ class RecursiveCascadePolicy(nn.Module):
         )  # [B, N, k, D]
         waypoints = self.decoder(z)  # [B, N, k, A]
         if self.config.start_residual:
-            waypoints = waypoints + starts.unsqueeze(2)
+            waypoints = waypoints + starts.unsqueeze(2) * self.residual_mask
         return waypoints, self.aggregator(z) if aggregate else None
 
     def unroll(self, memory: Tensor, anchor: Tensor, depth: int | None = None) -> list[Tensor]:

@@ -50,6 +50,9 @@ class RCPConfig:
     camera_trunk: str = "resnet18"  # resnet18 (the paper's) | conv (a CPU-sized CNN, GroupNorm)
     camera_keypoints: int | None = None  # K: one token per camera of K spatial-softmax keypoints
     start_residual: bool = False  # decode each segment's waypoints as offsets from its start anchor
+    residual_dims: tuple[int, ...] | None = (
+        None  # the action dims start_residual offsets; None: all
+    )
 
     def __post_init__(self) -> None:
         check_fields(
@@ -81,6 +84,17 @@ class RCPConfig:
                     "False with frozen_batchnorm (choose one normalisation)",
                 ),
                 "image_crop": (self.image_crop is None or self.image_crop >= 1, "None or >= 1"),
+                "residual_dims": (
+                    self.residual_dims is None
+                    or (
+                        len(self.residual_dims) > 0
+                        and all(
+                            isinstance(i, int) and not isinstance(i, bool) and i >= 0
+                            for i in self.residual_dims
+                        )
+                    ),
+                    "None or a non-empty list of action dims >= 0",
+                ),
                 "camera_keypoints": (
                     self.camera_keypoints is None or self.camera_keypoints >= 1,
                     "None (one token per feature-map position) or >= 1",
@@ -96,6 +110,8 @@ class RCPConfig:
                 ),
             },
         )
+        if self.residual_dims is not None:
+            object.__setattr__(self, "residual_dims", tuple(sorted(set(self.residual_dims))))
         if self.horizon is None:
             depth = DEFAULT_DEPTH if self.depth is None else self.depth
             object.__setattr__(self, "depth", depth)

@@ -44,7 +44,7 @@ from rcp_modules.train.grid_summary import (
     summarize,
     summary_markdown,
 )
-from rcp_modules.train.recipe import training_settings
+from rcp_modules.train.recipe import resolved_architecture, training_settings
 from rcp_modules.train.trainer import POLICIES
 
 RECIPE_CONFIG = Path(__file__).resolve().parents[2] / "recipes" / "config" / "bc_rcp.yaml"
@@ -145,13 +145,8 @@ def training_for(policy: str, overrides: Sequence[str] = ()) -> dict[str, Any]:
 def architecture_for(policy: str, overrides: Sequence[str] = ()) -> dict[str, Any]:
     """:func:`training_for` with ``model`` as the architecture the recipe builds from it (the
     preset and ``model.horizon`` resolved), so ``model.horizon=16`` equals the small preset's 16."""
-    from dataclasses import asdict
-
-    from rcp_modules.train.recipe import model_config
-
-    cfg = _recipe_config(policy, overrides)
-    architecture = model_config(cfg)
-    return {**training_settings(cfg), "model": {type(architecture).__name__: asdict(architecture)}}
+    settings = training_for(policy, overrides)
+    return {**settings, "model": resolved_architecture(settings)}
 
 
 def _recipe_config(policy: str, overrides: Sequence[str]) -> DictConfig:
@@ -322,7 +317,13 @@ class Grid:
             trained = record["training"]
         else:
             return [] if record is None else ["unrecorded settings"]
-        return changed_settings(trained, self.training(cell))
+        current = self.training(cell)
+        changed = changed_settings(trained, current)
+        if {"env", "model", "obs"} <= trained.keys():  # what the architecture is built from
+            changed += changed_settings(  # e.g. a task default added since the record
+                resolved_architecture(trained), resolved_architecture(current), "architecture."
+            )
+        return changed
 
     def finished(self, cell: Cell) -> dict[str, Any] | None:
         """The cell's record if it ran to the end with this command, trained and evaluated as

@@ -9,7 +9,7 @@ import random
 import time
 from collections import defaultdict
 from collections.abc import Collection
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
@@ -122,6 +122,13 @@ def training_settings(cfg: DictConfig) -> dict[str, Any]:
             node = node.get(parent, {})
         node.pop(leaf, None)
     return settings
+
+
+def resolved_architecture(settings: dict[str, Any]) -> dict[str, Any]:
+    """The architecture a run with these :func:`training_settings` builds (:func:`model_config`:
+    preset, horizon, task defaults and camera settings resolved), by class, as JSON holds it."""
+    architecture = model_config(OmegaConf.create(settings))
+    return {type(architecture).__name__: json.loads(json.dumps(asdict(architecture)))}
 
 
 def demo_file(cfg: DictConfig) -> Path:
@@ -256,7 +263,8 @@ def env_kwargs(cfg: DictConfig, evaluation: bool = False) -> dict[str, Any]:
 
 def model_config(cfg: DictConfig) -> RCPConfig | ACTConfig:
     """The run's architecture: ``model.policy`` (``rcp``, the default, or ``act``) at ``model.preset``,
-    with ``model.horizon`` (actions per chunk; ACT's ``chunk_size``) when set."""
+    with ``model.horizon`` (actions per chunk; ACT's ``chunk_size``) when set and, for RCP, the
+    task's :func:`task_defaults` and the ``obs`` group's :func:`camera_settings`."""
     overrides = OmegaConf.to_container(cfg.model.overrides)
     act = policy_kind(cfg) == "act"
     if cfg.model.get("horizon") is not None:
@@ -268,9 +276,15 @@ def model_config(cfg: DictConfig) -> RCPConfig | ACTConfig:
             )
     if act:
         return act_preset(cfg.model.preset, **overrides)
-    for key, value in camera_settings(cfg.obs).items():
+    for key, value in {**task_defaults(cfg.env), **camera_settings(cfg.obs)}.items():
         overrides.setdefault(key, value)
     return preset(cfg.model.preset, **overrides)
+
+
+def task_defaults(env: DictConfig) -> dict[str, Any]:
+    """The RCPConfig fields a task sets for RCP (``env.rcp_defaults``), chosen on its tuning
+    seeds; ``model.overrides`` give any of them otherwise."""
+    return OmegaConf.to_container(env.get("rcp_defaults") or OmegaConf.create({}))
 
 
 def camera_settings(obs: DictConfig) -> dict[str, Any]:
