@@ -173,47 +173,45 @@ def test_in_keys_and_out_keys(actor):
     assert isinstance(actor(observation_batch(1)), TensorDict)
 
 
-def test_start_residual_offsets_every_segment_from_its_start():
-    """Same weights with and without ``start_residual``: the root's waypoints differ by the
-    anchor; a child's by its own start, the parent's prediction."""
-    plain = tiny_policy().eval()
-    residual = tiny_policy(start_residual=True).eval()
-    residual.load_state_dict(plain.state_dict())
-    memory, anchor = encoded(plain, observation_batch(3))
-    with torch.no_grad():
-        kv = plain.generator.project_memory(memory)
-        starts = torch.randn(3, 4, ACTION_DIM)
-        ends = torch.randn(3, 4, ACTION_DIM)
-        is_open = torch.tensor([False, False, False, True])
-        offsets, _ = plain.refine(kv, 1, starts, ends, is_open, None)
-        waypoints, _ = residual.refine(kv, 1, starts, ends, is_open, None)
-        torch.testing.assert_close(waypoints, offsets + starts.unsqueeze(2))
-        root = residual.unroll(memory, anchor)[0]  # [3, 1, k, A]
-        torch.testing.assert_close(root, plain.unroll(memory, anchor)[0] + anchor[:, None, None])
-
-
-def test_residual_dims_offset_only_the_named_action_dims():
-    """With ``residual_dims`` naming the arm, the gripper (last) decodes as without offsets."""
-    arm = tuple(range(ACTION_DIM - 1))
-    plain = tiny_policy().eval()
-    residual = tiny_policy(start_residual=True, residual_dims=list(arm)).eval()
-    residual.load_state_dict(plain.state_dict())
+def refined_alike(plain, *others):
+    """Level-1 ``refine`` of ``plain`` and of ``others`` given its weights, on the same random
+    starts and ends: ``(starts [3, 4, A], waypoints [3, 4, k, A] of each, plain's first)``."""
     memory, _ = encoded(plain, observation_batch(3))
     with torch.no_grad():
         kv = plain.generator.project_memory(memory)
         starts = torch.randn(3, 4, ACTION_DIM)
         ends = torch.randn(3, 4, ACTION_DIM)
         is_open = torch.tensor([False, False, False, True])
-        offsets, _ = plain.refine(kv, 1, starts, ends, is_open, None)  # [3, 4, k, A]
-        waypoints, _ = residual.refine(kv, 1, starts, ends, is_open, None)
+        outputs = []
+        for policy in (plain, *others):
+            policy.load_state_dict(plain.state_dict())
+            outputs.append(policy.eval().refine(kv, 1, starts, ends, is_open, None)[0])
+    return starts, outputs
+
+
+def test_start_residual_offsets_every_segment_from_its_start():
+    """Same weights with and without ``start_residual``: the root's waypoints differ by the
+    anchor; a child's by its own start, the parent's prediction."""
+    plain, residual = tiny_policy().eval(), tiny_policy(start_residual=True)
+    starts, (offsets, waypoints) = refined_alike(plain, residual)
+    torch.testing.assert_close(waypoints, offsets + starts.unsqueeze(2))
+    memory, anchor = encoded(plain, observation_batch(3))
+    with torch.no_grad():
+        root = residual.unroll(memory, anchor)[0]  # [3, 1, k, A]
+        torch.testing.assert_close(root, plain.unroll(memory, anchor)[0] + anchor[:, None, None])
+
+
+def test_residual_dims_offset_only_the_named_action_dims():
+    """With ``residual_dims`` naming the arm, the gripper (last) decodes as without offsets;
+    without ``start_residual`` the dims change nothing."""
+    arm = tuple(range(ACTION_DIM - 1))
+    residual = tiny_policy(start_residual=True, residual_dims=list(arm))
+    switched_off = tiny_policy(residual_dims=list(arm))
+    starts, (offsets, waypoints, unchanged) = refined_alike(tiny_policy(), residual, switched_off)
     torch.testing.assert_close(waypoints[..., -1], offsets[..., -1])
     torch.testing.assert_close(waypoints[..., :-1], offsets[..., :-1] + starts[:, :, None, :-1])
-    assert residual.config.residual_dims == arm
-    switched_off = tiny_policy(residual_dims=list(arm)).eval()  # start_residual=False
-    switched_off.load_state_dict(plain.state_dict())
-    with torch.no_grad():
-        unchanged, _ = switched_off.refine(kv, 1, starts, ends, is_open, None)
     torch.testing.assert_close(unchanged, offsets)
+    assert residual.config.residual_dims == arm
 
 
 @pytest.mark.parametrize(
