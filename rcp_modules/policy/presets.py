@@ -50,9 +50,7 @@ class RCPConfig:
     camera_trunk: str = "resnet18"  # resnet18 (the paper's) | conv (a CPU-sized CNN, GroupNorm)
     camera_keypoints: int | None = None  # K: one token per camera of K spatial-softmax keypoints
     start_residual: bool = False  # decode each segment's waypoints as offsets from its start anchor
-    residual_dims: tuple[int, ...] | None = (
-        None  # the action dims start_residual offsets; None: all
-    )
+    residual_dims: tuple[int, ...] | None = None  # dims start_residual offsets; None: all
 
     def __post_init__(self) -> None:
         check_fields(

@@ -144,7 +144,8 @@ def training_for(policy: str, overrides: Sequence[str] = ()) -> dict[str, Any]:
 
 def architecture_for(policy: str, overrides: Sequence[str] = ()) -> dict[str, Any]:
     """:func:`training_for` with ``model`` as the architecture the recipe builds from it (the
-    preset and ``model.horizon`` resolved), so ``model.horizon=16`` equals the small preset's 16."""
+    preset, ``model.horizon`` and the task's defaults resolved), so ``model.horizon=16`` equals
+    the small preset's 16."""
     settings = training_for(policy, overrides)
     return {**settings, "model": resolved_architecture(settings)}
 
