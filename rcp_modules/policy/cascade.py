@@ -23,15 +23,16 @@ from rcp_modules.policy.validation import check_batch, check_input, missing_keys
 
 
 def residual_mask(config: RCPConfig, action_dim: int) -> Tensor:
-    """``[A]``: 1 where a decoded waypoint is an offset from its segment's start, else 0."""
+    """``[A]``: 1 in the dims ``start_residual`` offsets from a segment's start, else 0."""
     dims = config.residual_dims
-    if dims is not None and max(dims) >= action_dim:
+    if dims is None:
+        return torch.ones(action_dim)
+    if max(dims) >= action_dim:
         raise ValueError(
             f"RCPConfig.residual_dims must index the {action_dim} action dims, got {list(dims)}"
         )
     mask = torch.zeros(action_dim)
-    if config.start_residual:
-        mask[slice(None) if dims is None else list(dims)] = 1.0
+    mask[list(dims)] = 1.0
     return mask
 
 

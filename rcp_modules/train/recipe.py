@@ -284,7 +284,8 @@ def model_config(cfg: DictConfig) -> RCPConfig | ACTConfig:
 def task_defaults(env: DictConfig) -> dict[str, Any]:
     """The RCPConfig fields a task sets for RCP (``env.rcp_defaults``), chosen on its tuning
     seeds; ``model.overrides`` give any of them otherwise."""
-    return OmegaConf.to_container(env.get("rcp_defaults") or OmegaConf.create({}))
+    defaults = env.get("rcp_defaults")
+    return OmegaConf.to_container(defaults) if defaults else {}
 
 
 def camera_settings(obs: DictConfig) -> dict[str, Any]:
