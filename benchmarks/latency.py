@@ -85,9 +85,9 @@ SIZE_PAIRS = {f"RCP {rcp}": ACT_MODELS[act] for rcp, act in SIZES.items()}  # ro
 GRID_SIZES_HORIZON = 16  # RCP small and ACT small (the success grid's policies): state at this H
 FLOPS_NOTE = (
     "GFLOP/s counts matrix products, attention and convolutions as `torch.utils.flop_counter` "
-    "does (direct-convolution FLOPs): onnxruntime's convolution kernels do fewer operations, so "
-    "camera rows can show more than 100% of the sgemm peak. ACT and Diffusion rows have no "
-    "FLOP count; the int8 row counts its fp32 FLOPs."
+    "does (direct-convolution FLOPs) in the model's eager call, camera trunks and every "
+    "denoising step included: onnxruntime's convolution kernels do fewer operations, so camera "
+    "rows can show more than 100% of the sgemm peak. The int8 rows count their fp32 FLOPs."
 )
 
 Runner = Callable[[], object]
@@ -212,14 +212,16 @@ def build(horizon: int, obs: str, out_dir: Path) -> tuple[dict[str, Runner], dic
         act = FromObservation(flat, ACTChunk(act_model(config, obs_dim, ACTION_DIM))).eval()
         example = flat_inputs(obs, 2)[0]
         path = export_graph(act, example, graph_path(stem, "act", size), names, "action_chunk")
-        fact = {"params": params(act)}
-        add(model, EAGER, lambda a=act: a(*raw), **fact)
+        run = lambda a=act: a(*raw)  # noqa: E731
+        fact = {"params": params(act), "flops": count_flops(run)}
+        add(model, EAGER, run, **fact)
         add(model, ORT, ort_runner(OnnxPolicy(path), raw_arrays), **fact, onnx=str(path))
 
     actor = diffusion_actor(obs_dim, horizon)
-    fact = {"params": params(actor, flat)}
     td = lambda: TensorDict({"observation": flat(*raw)}, batch_size=[1])  # noqa: E731
-    add(DIFFUSION_100, EAGER, lambda: actor(td()), **fact)
+    run = lambda: actor(td())  # noqa: E731
+    fact = {"params": params(actor, flat), "flops": count_flops(run)}
+    add(DIFFUSION_100, EAGER, run, **fact)
     for model, chain in (
         (DIFFUSION_100, DenoisingChain(actor, "ddpm")),
         (DIFFUSION_10, DenoisingChain(actor, "ddim", steps=10)),
@@ -227,7 +229,9 @@ def build(horizon: int, obs: str, out_dir: Path) -> tuple[dict[str, Runner], dic
         graph = FromObservation(flat, chain).eval()
         noise = (1, chain.noise_steps, chain.action_dim)
         if model == DIFFUSION_10:
-            add(model, EAGER, lambda g=graph, n=noise: g(*raw, torch.randn(n)), **fact)
+            run = lambda g=graph, n=noise: g(*raw, torch.randn(n))  # noqa: E731
+            fact = {**fact, "flops": count_flops(run)}
+            add(model, EAGER, run, **fact)
         example = [*flat_inputs(obs, 2)[0], torch.randn(2, *noise[1:])]
         path = f"{stem}_{'ddpm100' if model == DIFFUSION_100 else 'ddim10'}.onnx"
         path = export_graph(graph, example, path, [*names, "noise"], "action")
@@ -308,8 +312,8 @@ def goals(rows: dict, peak: float) -> list[tuple[str, float, bool]]:
 
 def ratio_rows(rows: dict) -> list[dict]:
     """Per RCP size, observation set and H: how many times slower each baseline is than RCP,
-    runtime by runtime (RCP base against ACT at the paper's size and Diffusion, RCP small
-    against ACT small)."""
+    runtime by runtime, and how many times RCP's FLOPs it computes (RCP base against ACT at the
+    paper's size and Diffusion, RCP small against ACT small)."""
     out = []
     for key in rows:
         model, runtime, obs, h = key.split(" | ")
@@ -325,6 +329,9 @@ def ratio_rows(rows: dict) -> list[dict]:
                 rcp = rows.get(f"{model} | {backend} | {obs} | {h}")
                 if base and rcp:
                     entry[f"{column} / RCP, {backend}"] = base["median_ms"] / rcp["median_ms"]
+            base = rows.get(f"{baseline} | {EAGER} | {obs} | {h}", {})
+            if "flops" in base and "flops" in rows[key]:
+                entry[f"{column} / RCP, FLOPs"] = base["flops"] / rows[key]["flops"]
         out.append(entry)
     return out
 
@@ -394,7 +401,14 @@ def markdown(results: dict, calls: int, warmup: int, batch_calls: int) -> list[s
             f"| {model} | {backend} | {obs} | {h} | {row['median_ms']:.2f} | "
             f"{row['ms_per_action']:.3f} | {row['hz_per_chunk']:.0f} | {row['params'] / 1e6:.1f} M | {rate} |"
         )
-    lines += ["", FLOPS_NOTE, "", "Baseline ms over RCP ms, each in the same runtime:", ""]
+    lines += [
+        "",
+        FLOPS_NOTE,
+        "",
+        "Baseline ms over RCP ms, each in the same runtime, and baseline FLOPs over RCP FLOPs per "
+        "chunk (where a chunk's time follows its FLOPs, the ms ratio approaches the FLOP ratio):",
+        "",
+    ]
     ratios = results["ratios"]
     labels = ("RCP", "ACT", "obs", "H")
     names = sorted({k for r in ratios for k in r if k not in labels})
