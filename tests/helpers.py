@@ -70,13 +70,18 @@ def write(path, episodes, valid_fraction=0.25):
     return path
 
 
-def load_to_onnx_cli():
-    """``export/to_onnx.py`` as a module (it is a script, not part of the package)."""
+def load_script(relative_path: str):
+    """A script of the repository (not part of the package) as a module, e.g. ``export/to_onnx.py``."""
     import importlib.util
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "export" / "to_onnx.py"
-    spec = importlib.util.spec_from_file_location("to_onnx", path)
+    path = Path(__file__).resolve().parents[1] / relative_path
+    spec = importlib.util.spec_from_file_location(path.stem, path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def load_to_onnx_cli():
+    """``export/to_onnx.py`` as a module."""
+    return load_script("export/to_onnx.py")
