@@ -329,7 +329,7 @@ def ratio_rows(rows: dict) -> list[dict]:
                 rcp = rows.get(f"{model} | {backend} | {obs} | {h}")
                 if base and rcp:
                     entry[f"{column} / RCP, {backend}"] = base["median_ms"] / rcp["median_ms"]
-            base = rows.get(f"{baseline} | {EAGER} | {obs} | {h}", {})
+            base = rows.get(f"{baseline} | {ORT} | {obs} | {h}", {})  # a model's count, any runtime
             if "flops" in base and "flops" in rows[key]:
                 entry[f"{column} / RCP, FLOPs"] = base["flops"] / rows[key]["flops"]
         out.append(entry)

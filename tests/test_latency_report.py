@@ -48,5 +48,5 @@ def test_ratio_rows_pair_rcp_small_with_act_small_and_skip_missing_flops():
 
     assert entry["ACT"] == "ACT small"
     assert entry["ACT / RCP, onnxruntime"] == pytest.approx(0.8)
-    assert "ACT / RCP, FLOPs" not in entry  # the eager ACT small row has no count
+    assert "ACT / RCP, FLOPs" not in entry  # ACT small has no FLOP count
     assert "ACT / RCP, torch eager" not in entry  # no eager RCP small row
