@@ -23,13 +23,14 @@ from pathlib import Path
 import torch
 from omegaconf import OmegaConf
 
+from rcp_modules.baselines.registry import family_of
 from rcp_modules.benchmarking import machine
 from rcp_modules.data.buffer import load_windows
 from rcp_modules.keys import ANCHOR_NAME
+from rcp_modules.train.acting import RUN_DECAY, add_decay_option, chosen_decay
 from rcp_modules.train.deviation import deviation
-from rcp_modules.train.evaluation import RUN_DECAY, add_decay_option, chosen_decay
-from rcp_modules.train.recipe import demo_file, observation_names, policy_kind
-from rcp_modules.train.trainer import load_policy, make_actor
+from rcp_modules.train.run_config import demo_file, policy_family, policy_observations
+from rcp_modules.train.spec import load_policy, make_actor
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = ROOT / "docs" / "results" / "deviation"
@@ -53,15 +54,15 @@ def main() -> None:
     for path, name in zip(args.checkpoints, run_names(args.checkpoints), strict=True):
         policy, payload = load_policy(path)
         cfg = OmegaConf.create(payload["config"])
-        if hasattr(policy, "parent_latents"):
+        if "parent_latents" in family_of(policy).acting_options:
             policy.parent_latents = not args.null_parent_latents
-        state, cameras = observation_names(cfg)
+        state, cameras = policy_observations(cfg)
         keys = list(dict.fromkeys([*state, *cameras, ANCHOR_NAME]))
         windows = load_windows(demo_file(cfg), policy.horizon, "valid", keys, cfg.env.action_space)
         with torch.inference_mode():
             decay = chosen_decay(args.decay, cfg.eval.get("decay"), policy.horizon)
             result = deviation(make_actor(policy), windows, decay, args.bins)
-        kind = policy_kind(cfg)
+        kind = policy_family(cfg).name
         rows.append(
             {
                 "run": name,

@@ -31,7 +31,7 @@ from rcp_modules.deploy.onnx_export import export_onnx
 from rcp_modules.deploy.onnx_policy import OnnxPolicy
 from rcp_modules.deploy.quantize import QUANTIZATION_ARGS, chunk_differences, quantize_int8
 from rcp_modules.train.recipe import dataset_observations
-from rcp_modules.train.trainer import load_policy
+from rcp_modules.train.spec import load_policy
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -68,8 +68,7 @@ from rcp_modules.deploy.quantize import INT8, INT8_PER_CHANNEL, QUANTIZATION_ARG
 from rcp_modules.keys import camera_key, observation_key
 from rcp_modules.policy.cascade import RecursiveCascadePolicy
 from rcp_modules.policy.encoders import trunk_channels
-from rcp_modules.policy.presets import preset
-from rcp_modules.train.recipe import camera_settings
+from rcp_modules.policy.presets import camera_settings, preset
 
 ROOT = Path(__file__).resolve().parents[1]
 ACTION_DIM = 8

@@ -18,7 +18,7 @@ import argparse
 import json
 from pathlib import Path
 
-from rcp_modules.train.grid_summary import paired_between
+from rcp_modules.experiments.statistics import paired_between
 
 
 def main() -> None:

@@ -24,8 +24,10 @@ from pathlib import Path
 from rcp_modules.envs import RobosuiteEnv
 from rcp_modules.policy.cascade import CascadeActor
 from rcp_modules.policy.presets import preset
-from rcp_modules.train.evaluation import executor, run_episodes
-from rcp_modules.train.trainer import PolicySpec
+from rcp_modules.seeds import EVAL_SEED_OFFSET
+from rcp_modules.train.acting import executor
+from rcp_modules.train.evaluation import run_episodes
+from rcp_modules.train.spec import PolicySpec
 
 PAGE = os.sysconf("SC_PAGE_SIZE")
 
@@ -73,7 +75,7 @@ def main() -> int:
 
     samples: list[tuple[int, float]] = []
     start_rss, start = rss_mb(), time.perf_counter()
-    seeds = list(range(1_000_000, 1_000_000 + args.episodes))
+    seeds = list(range(EVAL_SEED_OFFSET, EVAL_SEED_OFFSET + args.episodes))
     done, warm = 0, None
     for block in range(0, len(seeds), 50):
         part = seeds[block : block + 50]

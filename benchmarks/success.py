@@ -19,20 +19,29 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from rcp_modules.data.collect import EVAL_SEED_OFFSET, TUNING_SEED_OFFSET
-from rcp_modules.train.grid import Grid, cells
-from rcp_modules.train.grid_summary import RCP_TARGETS, SEEDS, TASKS
-from rcp_modules.train.trainer import POLICIES
+from rcp_modules.baselines.registry import policy_names
+from rcp_modules.experiments.cells import cells
+from rcp_modules.experiments.grid import Grid
+from rcp_modules.experiments.recipe_configs import RecipeConfigs
+from rcp_modules.seeds import SEED_OFFSETS
 
 ROOT = Path(__file__).resolve().parents[1]
-SEED_OFFSETS = {"report": EVAL_SEED_OFFSET, "tuning": TUNING_SEED_OFFSET}
+CONFIG_DIR = ROOT / "recipes" / "config"
+TASKS = ("Lift", "Stack", "PickPlaceCan", "Square", "TwoArmLift")
+"""The report grid's tasks, in the order its tables list them."""
+SEEDS = (0, 1, 2)
+"""The report grid's training seeds: a goal is complete once all of them are in."""
+RCP_TARGETS = {"Lift": 1.0, "Stack": 0.98, "PickPlaceCan": 0.98, "Square": 0.85, "TwoArmLift": 0.9}
+"""The report grid's goals for RCP's mean success over training seeds, beside RCP >= ACT."""
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("overrides", nargs="*", help="hydra overrides given to every cell")
     parser.add_argument("--tasks", nargs="+", default=list(TASKS))
-    parser.add_argument("--policies", nargs="+", default=list(POLICIES), choices=POLICIES)
+    parser.add_argument(
+        "--policies", nargs="+", default=list(policy_names()), choices=policy_names()
+    )
     parser.add_argument("--seeds", nargs="+", type=int, default=list(SEEDS))
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--eval-seeds", choices=sorted(SEED_OFFSETS), default="report")
@@ -52,6 +61,9 @@ def main() -> None:
         default=None,
         help="evaluate the trained cells of grid NAME (OUT/NAME/<cell>) instead of training",
     )
+    parser.add_argument(
+        "--config-dir", type=Path, default=CONFIG_DIR, help="the recipes' hydra configs"
+    )
     parser.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
     parser.add_argument(
         "--summary-only",
@@ -65,6 +77,7 @@ def main() -> None:
         ROOT,
         args.out / name,
         args.docs / f"{name}.json",
+        RecipeConfigs(args.config_dir),
         episodes=args.episodes,
         seed_offset=SEED_OFFSETS[args.eval_seeds],
         overrides=args.overrides,
@@ -72,6 +85,8 @@ def main() -> None:
         threads=args.threads,
         checkpoints_from=args.out / args.checkpoints_from if args.checkpoints_from else None,
         targets=RCP_TARGETS if report else None,
+        goal_seeds=SEEDS,
+        tasks=TASKS,
     )
     todo = cells(args.tasks, args.policies, args.seeds)
     if args.dry_run:

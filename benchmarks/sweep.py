@@ -4,7 +4,7 @@
         [--values 16 64] [--eval-seeds report|tuning] [--threads 1] [--dry-run | --summary-only]
         [override ...]
 
-Sweeps (``rcp_modules.train.sweep.SWEEPS``): ``horizon`` (model.horizon 16, 32, 64, 100; RCP
+Sweeps (:data:`SWEEPS` below): ``horizon`` (model.horizon 16, 32, 64, 100; RCP
 and ACT), ``demos`` (data.n_demos 25, 50, 100, 200; RCP and ACT), ``preset`` (model=small,
 base, large; RCP), ``segment_ratio`` (train.segment_ratio 0.5, 0.8, 1.0; RCP). Each value is a
 success grid of the recipe's own commands (``benchmarks/success.py``) under
@@ -22,12 +22,33 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from rcp_modules.data.collect import EVAL_SEED_OFFSET, TUNING_SEED_OFFSET
-from rcp_modules.train.grid import Grid
-from rcp_modules.train.sweep import SWEEPS, SweepRun
+from rcp_modules.experiments.grid import Grid
+from rcp_modules.experiments.recipe_configs import RecipeConfigs
+from rcp_modules.experiments.sweep import Sweep, SweepGoal, SweepRun
+from rcp_modules.seeds import SEED_OFFSETS
 
 ROOT = Path(__file__).resolve().parents[1]
-SEED_OFFSETS = {"report": EVAL_SEED_OFFSET, "tuning": TUNING_SEED_OFFSET}
+CONFIG_DIR = ROOT / "recipes" / "config"
+
+SWEEPS = {
+    "horizon": Sweep(
+        "model.horizon",
+        (16, 32, 64, 100),
+        ("rcp", "act"),
+        "actions per chunk H",
+        (SweepGoal("rcp", 64, "rcp", 16, margin=-0.05), SweepGoal("rcp", 64, "act", 64)),
+    ),
+    "demos": Sweep(
+        "data.n_demos",
+        (25, 50, 100, 200),
+        ("rcp", "act"),
+        "demos",
+        (SweepGoal("rcp", 50, "act", 100),),
+    ),
+    "preset": Sweep("model", ("small", "base", "large"), ("rcp",), "RCP preset"),
+    "segment_ratio": Sweep("train.segment_ratio", (0.5, 0.8, 1.0), ("rcp",), "segment ratio"),
+}
+"""The paper's experiments on our tasks (docs/results/studies/sweeps.md), each with the goals its summary checks."""
 
 
 def main() -> None:
@@ -44,6 +65,9 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("outputs"))
     parser.add_argument("--docs", type=Path, default=ROOT / "docs" / "results")
     parser.add_argument("--threads", type=int, default=None, help="torch threads per cell")
+    parser.add_argument(
+        "--config-dir", type=Path, default=CONFIG_DIR, help="the recipes' hydra configs"
+    )
     parser.add_argument(
         "--reuse-from",
         metavar="NAME",
@@ -67,12 +91,14 @@ def main() -> None:
         values = [known[v] for v in args.values]
     suffix = "" if args.eval_seeds == "report" else f"_{args.eval_seeds}"
     name = args.name or f"sweep_{args.sweep}_{args.task}{suffix}"
+    configs = RecipeConfigs(args.config_dir)
     reuse_from = None
     if args.reuse_from != "none":
         reuse_from = Grid(
             ROOT,
             args.out / args.reuse_from,
             args.docs / f"{args.reuse_from}.json",
+            configs,
             episodes=args.episodes,
             seed_offset=SEED_OFFSETS[args.eval_seeds],
         )
@@ -83,6 +109,7 @@ def main() -> None:
         ROOT,
         args.out,
         args.docs,
+        configs,
         episodes=args.episodes,
         seed_offset=SEED_OFFSETS[args.eval_seeds],
         overrides=args.overrides,

@@ -30,13 +30,8 @@ from rcp_modules.data.buffer import load_windows, make_replay_buffer
 from rcp_modules.data.collect import CollectConfig, collect
 from rcp_modules.keys import ANCHOR_NAME, camera_name
 from rcp_modules.policy.presets import CAMERA_TRUNKS, preset
-from rcp_modules.train.trainer import (
-    PRECISIONS,
-    PolicySpec,
-    TrainConfig,
-    Trainer,
-    fit_normalization,
-)
+from rcp_modules.train.spec import PolicySpec, fit_normalization
+from rcp_modules.train.trainer import PRECISIONS, TrainConfig, Trainer
 
 ROOT = Path(__file__).resolve().parents[1]
 PROPRIO = list(OmegaConf.load(ROOT / "recipes" / "config" / "env" / "Lift.yaml").proprio_keys)

@@ -20,10 +20,11 @@ import json
 import sys
 from pathlib import Path
 
+from rcp_modules.deploy.quantize import QUANTIZATIONS
+
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "recipes" / "config"
 TOLERANCE = 1e-4
 N_OBSERVATIONS = 100
-QUANTIZATIONS = ("int8", "int8_channel")  # rcp_modules.deploy.quantize.QUANTIZATIONS, without torch
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -80,12 +81,9 @@ def main(argv: list[str] | None = None) -> int:
     import torch
     from omegaconf import OmegaConf
 
-    from rcp_modules.deploy.onnx_export import (
-        export_and_check,
-        quantized_path,
-        random_observations,
-    )
-    from rcp_modules.train.trainer import load_policy
+    from rcp_modules.deploy.onnx_export import quantized_path, random_observations
+    from rcp_modules.deploy.onnx_parity import export_and_check
+    from rcp_modules.train.spec import load_policy
 
     if args.threads:
         torch.set_num_threads(args.threads)

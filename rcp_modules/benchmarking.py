@@ -13,6 +13,18 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+__all__ = [
+    "ISA_FLAGS",
+    "LIFT_PROPRIO",
+    "LIFT_STATE",
+    "TIMING_PROTOCOL",
+    "count_flops",
+    "interleaved_median_ms",
+    "machine",
+    "markdown_table",
+    "sgemm_peak_gflops",
+]
+
 LIFT_STATE = {
     "robot0_eef_pos": 3,
     "robot0_eef_quat": 4,

@@ -2,6 +2,25 @@
 
 from __future__ import annotations
 
+__all__ = [
+    "ACTION",
+    "ACTION_CHUNK",
+    "ACTION_IS_PAD",
+    "ANCHOR",
+    "ANCHOR_NAME",
+    "FLAT_SEPARATOR",
+    "IMAGE_SUFFIX",
+    "OBSERVATION",
+    "OBS_TOKENS",
+    "SUCCESS",
+    "camera_key",
+    "camera_name",
+    "flat_name",
+    "key_name",
+    "nested_key",
+    "observation_key",
+]
+
 OBSERVATION = "observation"
 ANCHOR_NAME = "anchor"
 ANCHOR = (OBSERVATION, ANCHOR_NAME)

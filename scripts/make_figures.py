@@ -19,8 +19,9 @@ from omegaconf import OmegaConf
 from rcp_modules.data.buffer import load_windows
 from rcp_modules.data.robomimic import demo_names
 from rcp_modules.keys import ACTION_CHUNK, ANCHOR_NAME
-from rcp_modules.train.recipe import demo_file, observation_names, read_metrics, save_training_curve
-from rcp_modules.train.trainer import load_policy
+from rcp_modules.train.metrics import read_metrics, save_training_curve
+from rcp_modules.train.run_config import demo_file, policy_observations
+from rcp_modules.train.spec import load_policy
 
 ROOT = Path(__file__).resolve().parents[1]
 DIMENSIONS = {1: "joint 2", 3: "joint 4", 5: "joint 6", 7: "gripper"}
@@ -32,7 +33,7 @@ def cascade_levels(policy, cfg, data: Path, step: int, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    state, cameras = observation_names(cfg)
+    state, cameras = policy_observations(cfg)
     split = "valid" if demo_names(data, "valid") else None
     windows = load_windows(data, policy.tree.horizon, split, [*state, *cameras, ANCHOR_NAME])
     first_demo = windows[windows["episode"] == 0]

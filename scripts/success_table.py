@@ -14,7 +14,7 @@ import json
 from pathlib import Path
 
 from rcp_modules.benchmarking import markdown_table
-from rcp_modules.train.trainer import load_policy
+from rcp_modules.train.spec import load_policy
 
 
 def load_run(run: Path) -> dict:

@@ -22,9 +22,9 @@ from omegaconf import OmegaConf
 from rcp_modules.envs import RobosuiteEnv
 from rcp_modules.envs.robosuite_env import gripper_indices
 from rcp_modules.keys import ACTION, OBSERVATION
-from rcp_modules.train.evaluation import EvalConfig, add_decay_option, chosen_decay, executor
-from rcp_modules.train.recipe import env_kwargs
-from rcp_modules.train.trainer import load_policy, make_actor
+from rcp_modules.train.acting import EvalConfig, add_decay_option, chosen_decay, executor
+from rcp_modules.train.run_config import env_kwargs
+from rcp_modules.train.spec import load_policy, make_actor
 
 
 def main() -> None:

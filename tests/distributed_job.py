@@ -9,7 +9,8 @@ import torch
 from rcp_modules.data.buffer import make_replay_buffer
 from rcp_modules.policy.presets import preset
 from rcp_modules.train.distributed import init_distributed, shutdown_distributed
-from rcp_modules.train.trainer import PolicySpec, TrainConfig, Trainer, fit_normalization
+from rcp_modules.train.spec import PolicySpec, fit_normalization
+from rcp_modules.train.trainer import TrainConfig, Trainer
 from tests.helpers import observation_batch
 
 

@@ -1,14 +1,20 @@
 """Small policies and batches shared by the tests."""
 
+from pathlib import Path
+
 import numpy as np
 import torch
 from tensordict import TensorDict
 
 from rcp_modules.data.robomimic import Episode, RobomimicWriter
+from rcp_modules.experiments.recipe_configs import RecipeConfigs
 from rcp_modules.keys import ACTION_CHUNK, ACTION_IS_PAD, OBSERVATION, observation_key
 from rcp_modules.policy.cascade import RecursiveCascadePolicy
 from rcp_modules.policy.presets import preset
 
+ROOT = Path(__file__).resolve().parents[1]
+RECIPE_CONFIGS = RecipeConfigs(ROOT / "recipes" / "config")
+"""The checkout's recipe configs, as the benchmarks' grids read them."""
 ACTION_DIM = 8
 OBJECT = observation_key("object-state")
 

@@ -21,14 +21,8 @@ from rcp_modules.keys import ACTION_CHUNK, ACTION_IS_PAD, ANCHOR, OBSERVATION
 from rcp_modules.policy.execution import TemporalEnsembleActor
 from rcp_modules.policy.normalize import Stats
 from rcp_modules.train.checkpoint import save_checkpoint
-from rcp_modules.train.trainer import (
-    PolicySpec,
-    TrainConfig,
-    Trainer,
-    fit_normalization,
-    load_policy,
-    make_actor,
-)
+from rcp_modules.train.spec import PolicySpec, fit_normalization, load_policy, make_actor
+from rcp_modules.train.trainer import TrainConfig, Trainer
 from tests.helpers import ACTION_DIM, OBJECT, episode, observation_batch
 from tests.test_recipe import ROOT, SHORT_RUN, recipe_command
 
@@ -192,7 +186,7 @@ def test_spec_round_trip_and_checkpoint_loading(tmp_path):
     obs = data[:3][OBSERVATION]
     inputs = [obs[k[1]] for k in loaded.in_keys]
     torch.testing.assert_close(loaded(*inputs), policy.eval()(*inputs))
-    with pytest.raises(ValueError, match="ACT baseline takes low-dimensional observations only"):
+    with pytest.raises(ValueError, match="'act' policy takes low-dimensional observations only"):
         PolicySpec(
             model=TINY_ACT.to_dict(),
             action_dim=8,

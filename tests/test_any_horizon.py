@@ -12,7 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rcp_modules.data.buffer import make_replay_buffer, window_dataset
-from rcp_modules.deploy.onnx_export import export_onnx, max_abs_error, random_observations
+from rcp_modules.deploy.onnx_export import export_onnx, random_observations
+from rcp_modules.deploy.onnx_parity import max_abs_error
 from rcp_modules.deploy.onnx_policy import OnnxPolicy
 from rcp_modules.keys import ACTION, ACTION_CHUNK
 from rcp_modules.policy.cascade import CascadeActor
@@ -20,7 +21,8 @@ from rcp_modules.policy.execution import TemporalEnsembleActor, chunk_executor
 from rcp_modules.policy.loss import RCPLoss
 from rcp_modules.policy.presets import RCPConfig, preset
 from rcp_modules.policy.tree import CascadeTree
-from rcp_modules.train.trainer import PolicySpec, TrainConfig, Trainer
+from rcp_modules.train.spec import PolicySpec
+from rcp_modules.train.trainer import TrainConfig, Trainer
 from tests.helpers import ACTION_DIM, episode, observation_batch, tiny_policy
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -266,7 +268,7 @@ def test_export_cli_with_a_horizon(tmp_path, capsys):
 
 
 def test_recipe_model_horizon():
-    from rcp_modules.train.recipe import model_config
+    from rcp_modules.train.run_config import model_config
 
     cli = load_cli()
     config = model_config(cli.recipe_config("Lift", "small", "state", 100))

@@ -17,7 +17,8 @@ from tensordict import TensorDict
 from rcp_modules.data.buffer import make_replay_buffer, window_dataset
 from rcp_modules.keys import ACTION_CHUNK, OBSERVATION
 from rcp_modules.train.checkpoint import load_checkpoint
-from rcp_modules.train.trainer import PolicySpec, TrainConfig, Trainer, load_policy, make_actor
+from rcp_modules.train.spec import PolicySpec, load_policy, make_actor
+from rcp_modules.train.trainer import TrainConfig, Trainer
 from tests.helpers import episode
 
 DATA = Path(__file__).parent / "data"

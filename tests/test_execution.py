@@ -49,7 +49,7 @@ def test_weights_favour_the_oldest():
 
 
 def test_the_default_decay_keeps_the_newest_predictions_weight_for_every_horizon():
-    from rcp_modules.train.evaluation import DECAY_TIMES_HORIZON, EvalConfig, ensemble_decay
+    from rcp_modules.train.acting import DECAY_TIMES_HORIZON, EvalConfig, ensemble_decay
 
     assert ensemble_decay(None, 16) == 0.1  # exactly: the report grid's records say 0.1
     assert (ensemble_decay(None, 64), ensemble_decay(None, 100)) == (0.025, 0.016)
@@ -63,7 +63,7 @@ def test_the_default_decay_keeps_the_newest_predictions_weight_for_every_horizon
 def test_a_scripts_decay_option_is_the_runs_the_recipes_now_or_a_number():
     import argparse
 
-    from rcp_modules.train.evaluation import RUN_DECAY, chosen_decay, decay_argument
+    from rcp_modules.train.acting import RUN_DECAY, chosen_decay, decay_argument
 
     run, null, fixed = (decay_argument(t) for t in ("run", "null", "0.05"))
     assert chosen_decay(run, 0.1, 64) == 0.1  # a run configured before eval.decay=null
@@ -175,8 +175,9 @@ def test_evaluation_workers_run_the_episodes_of_one_process(tmp_path):
     import imageio.v2 as imageio
 
     from rcp_modules.policy.presets import preset
-    from rcp_modules.train.evaluation import EvalConfig, evaluate_policy
-    from rcp_modules.train.trainer import PolicySpec
+    from rcp_modules.train.acting import EvalConfig
+    from rcp_modules.train.evaluation import evaluate_policy
+    from rcp_modules.train.spec import PolicySpec
 
     model = preset("small", embed_dim=32, num_heads=4, num_blocks=1, encoder_layers=1)
     spec = PolicySpec(
@@ -219,15 +220,17 @@ def test_evaluation_workers_run_the_episodes_of_one_process(tmp_path):
 
 def test_merged_results_keep_each_seeds_episode_in_seed_order():
     """Per-rank results (disjoint seeds, any order) merge into one, each episode with its seed."""
-    from rcp_modules.train.evaluation import Episode, EvalResult, merge_results
+    from rcp_modules.train.outcomes import EpisodeOutcome, EvalResult, merge_results
 
-    odd = EvalResult.from_episodes([3, 1], [Episode(True, 5, 1.0), Episode(False, 9, 0.25)])
-    even = EvalResult.from_episodes([2], [Episode(False, 7, 0.5)])
+    odd = EvalResult.from_episodes(
+        [3, 1], [EpisodeOutcome(True, 5, 1.0), EpisodeOutcome(False, 9, 0.25)]
+    )
+    even = EvalResult.from_episodes([2], [EpisodeOutcome(False, 7, 0.5)])
     merged = merge_results([odd, even], [1, 2, 3])
     assert merged.episodes() == [
-        Episode(False, 9, 0.25),
-        Episode(False, 7, 0.5),
-        Episode(True, 5, 1.0),
+        EpisodeOutcome(False, 9, 0.25),
+        EpisodeOutcome(False, 7, 0.5),
+        EpisodeOutcome(True, 5, 1.0),
     ]
     assert (merged.success_rate, merged.mean_episode_length) == (pytest.approx(1 / 3), 7.0)
     assert merged.mean_max_reward == pytest.approx(0.5833, abs=1e-4)

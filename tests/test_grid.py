@@ -9,16 +9,17 @@ from pathlib import Path
 import pytest
 from omegaconf import OmegaConf
 
-from rcp_modules.train.grid import Cell, Grid, cells, evaluation_for, training_for
-from rcp_modules.train.grid_summary import (
+from rcp_modules.experiments.cells import Cell, cells
+from rcp_modules.experiments.grid import Grid
+from rcp_modules.experiments.grid_report import recorded_evaluation, summary_markdown
+from rcp_modules.experiments.statistics import (
     goal_checks,
     paired_between,
     paired_differences,
-    recorded_evaluation,
     summarize,
-    summary_markdown,
 )
-from rcp_modules.train.recipe import training_settings
+from rcp_modules.train.run_config import training_settings
+from tests.helpers import RECIPE_CONFIGS
 from tests.test_recipe import ROOT, SHORT_RUN, TINY
 
 
@@ -58,11 +59,11 @@ class FakeRecipe:
         seed = int(next(a for a in argv if a.startswith("seed=")).split("=")[1])
         success = [True, seed % 2 == 0, "rcp" in argv[0]]
         policy = "rcp" if "rcp" in argv[0] else "act"
-        training = training_for(policy, argv[1:])
+        training = RECIPE_CONFIGS.training_for(policy, argv[1:])
         if self.steps is not None:
             training = {**training, "train": {**training["train"], "steps": self.steps}}
         results = {
-            "evaluation": self.evaluation or evaluation_for(argv[1:], policy),
+            "evaluation": self.evaluation or RECIPE_CONFIGS.evaluation_for(argv[1:], policy),
             "training": training,
             "success_rate": sum(success) / 3,
             "n_episodes": 3,
@@ -76,7 +77,13 @@ class FakeRecipe:
 
 def make_grid(tmp_path, runner, **kwargs):
     return Grid(
-        tmp_path, Path("runs"), tmp_path / "docs" / "grid.json", episodes=3, runner=runner, **kwargs
+        tmp_path,
+        Path("runs"),
+        tmp_path / "docs" / "grid.json",
+        RECIPE_CONFIGS,
+        episodes=3,
+        runner=runner,
+        **kwargs,
     )
 
 
@@ -149,7 +156,7 @@ def test_finished_cells_are_reused_and_a_failed_cell_resumes(tmp_path):
     assert len(summary["cells"]) == 4 and {g["policy"] for g in summary["groups"]} == {"rcp", "act"}
     markdown = (tmp_path / "docs" / "grid.md").read_text()
     assert "python recipes/bc_act.py env=Lift seed=1" in markdown and "| Lift | rcp |" in markdown
-    assert f"temporal ensembling, m = {evaluation_for()['decay']})" in markdown
+    assert f"temporal ensembling, m = {RECIPE_CONFIGS.evaluation_for()['decay']})" in markdown
     assert (tmp_path / "docs" / "grid.png").stat().st_size > 0
 
     # A fresh clone: no run directories, only the committed summary.
@@ -167,12 +174,12 @@ def test_a_cell_evaluated_with_another_default_is_evaluated_again(tmp_path):
     """A changed eval default (e.g. eval.decay) leaves the command alone: the record's
     "evaluation" tells, and the cell is evaluated again from its own checkpoint."""
     lift = cells(["Lift"], ["rcp"], [0])
-    old = {**evaluation_for(), "decay": evaluation_for()["decay"] / 2}
+    old = {**RECIPE_CONFIGS.evaluation_for(), "decay": RECIPE_CONFIGS.evaluation_for()["decay"] / 2}
     make_grid(tmp_path, FakeRecipe(tmp_path, evaluation=old)).run(lift, log=lambda _: None)
     recipe = FakeRecipe(tmp_path)
     (record,) = make_grid(tmp_path, recipe).run(lift, log=lambda _: None)["cells"]
     assert recipe.calls[0][-1] == "resume=runs/Lift_rcp_seed0/checkpoint.pt"
-    assert record["evaluation"] == evaluation_for()
+    assert record["evaluation"] == RECIPE_CONFIGS.evaluation_for()
     make_grid(tmp_path, recipe).run(lift, log=lambda _: None)
     assert len(recipe.calls) == 1  # now it is reused
     # a record from before results.json said how it acted: the defaults of then
@@ -182,15 +189,17 @@ def test_a_cell_evaluated_with_another_default_is_evaluated_again(tmp_path):
         "decay": 0.01,
         "replan_every": 8,
     }
-    chosen = evaluation_for(["eval.decay=0.5", "train.lr=1e-4", "eval.execution=receding"])
+    chosen = RECIPE_CONFIGS.evaluation_for(
+        ["eval.decay=0.5", "train.lr=1e-4", "eval.execution=receding"]
+    )
     assert (chosen["decay"], chosen["execution"]) == (0.5, "receding")
 
 
 def test_a_grid_with_shaped_rewards_records_and_summarises_each_episodes_maximum(tmp_path):
     """``eval.reward_shaping=true`` is recorded as how the cells were evaluated (a record without
     it is evaluated again); the records keep each episode's maximum, the table gets its mean."""
-    shaped = evaluation_for(["eval.reward_shaping=true"])
-    assert shaped == {**evaluation_for(), "reward_shaping": True}
+    shaped = RECIPE_CONFIGS.evaluation_for(["eval.reward_shaping=true"])
+    assert shaped == {**RECIPE_CONFIGS.evaluation_for(), "reward_shaping": True}
 
     class ShapedRecipe(FakeRecipe):
         def __call__(self, argv, log, cwd, threads):
@@ -224,13 +233,18 @@ def test_the_decay_is_resolved_for_each_runs_chunk_length():
     """``eval.decay=null`` records ``1.6 / H``: 0.1 at the default H = 16, as the report grid's
     records say, so none of them is evaluated again; another H acts (and records) otherwise."""
     report = {"execution": "ensemble", "decay": 0.1, "replan_every": 8}
-    assert evaluation_for() == report and evaluation_for(["model=base"], "rcp") == report
-    assert evaluation_for(["env=Square"], "act") == report
+    assert (
+        RECIPE_CONFIGS.evaluation_for() == report
+        and RECIPE_CONFIGS.evaluation_for(["model=base"], "rcp") == report
+    )
+    assert RECIPE_CONFIGS.evaluation_for(["env=Square"], "act") == report
     for policy in ("rcp", "act"):
-        assert evaluation_for(["model.horizon=64"], policy)["decay"] == 0.025
-        assert evaluation_for(["model.horizon=100"], policy)["decay"] == 0.016
-    assert evaluation_for(["model=large"])["decay"] == 0.025  # large is a depth-3 tree, H = 64
-    assert evaluation_for(["model.horizon=64", "eval.decay=0.1"])["decay"] == 0.1
+        assert RECIPE_CONFIGS.evaluation_for(["model.horizon=64"], policy)["decay"] == 0.025
+        assert RECIPE_CONFIGS.evaluation_for(["model.horizon=100"], policy)["decay"] == 0.016
+    assert (
+        RECIPE_CONFIGS.evaluation_for(["model=large"])["decay"] == 0.025
+    )  # large is a depth-3 tree, H = 64
+    assert RECIPE_CONFIGS.evaluation_for(["model.horizon=64", "eval.decay=0.1"])["decay"] == 0.1
     saved = json.loads((ROOT / "docs" / "results" / "success.json").read_text())
     assert all(recorded_evaluation(r) == report for r in saved["cells"])
 
@@ -247,7 +261,9 @@ def test_a_cell_trained_with_another_default_is_trained_again(tmp_path):
         "[1/1] Lift_rcp_seed0: trained otherwise than its command trains now (train.steps): "
         "training it again (its old run: runs/Lift_rcp_seed0.superseded)"
     )
-    assert record["training"]["train"]["steps"] == training_for("rcp")["train"]["steps"]
+    assert (
+        record["training"]["train"]["steps"] == RECIPE_CONFIGS.training_for("rcp")["train"]["steps"]
+    )
     old = json.loads((tmp_path / "runs/Lift_rcp_seed0.superseded/results.json").read_text())
     assert old["training"]["train"]["steps"] == 7
     make_grid(tmp_path, recipe).run(lift, log=lambda _: None)
@@ -274,8 +290,10 @@ def test_a_cell_trained_with_another_default_is_trained_again(tmp_path):
 def test_the_checkpoint_interval_is_not_a_training_setting(tmp_path):
     """train.ckpt_every leaves the weights alone: a record saved at another interval (the old
     default 500) stands for its cell, and a command that sets one trains as the default."""
-    assert training_for("rcp", ["train.ckpt_every=50"]) == training_for("rcp")
-    assert "ckpt_every" not in training_for("act")["train"]
+    assert RECIPE_CONFIGS.training_for(
+        "rcp", ["train.ckpt_every=50"]
+    ) == RECIPE_CONFIGS.training_for("rcp")
+    assert "ckpt_every" not in RECIPE_CONFIGS.training_for("act")["train"]
     (record,) = make_grid(tmp_path, FakeRecipe(tmp_path)).run(
         cells(["Lift"], ["rcp"], [0]), log=lambda _: None
     )["cells"]
@@ -370,6 +388,7 @@ def test_a_grid_of_evaluation_overrides_starts_from_another_grids_checkpoints(tm
         tmp_path,
         Path("receding"),
         tmp_path / "docs" / "receding.json",
+        RECIPE_CONFIGS,
         episodes=3,
         runner=recipe,
         overrides=["eval.execution=receding"],
@@ -460,7 +479,9 @@ def test_a_run_from_before_the_training_record_gets_it_from_its_hydra_config(tmp
     assert grid.record(lift)["training"] == {"train": {"steps": 7}}
     grid.run([lift], log=lambda _: None)  # trained otherwise: it trains again
     summary = json.loads((tmp_path / "docs" / "grid.json").read_text())
-    assert summary["cells"][0]["training"] == training_for("rcp", grid.argv(lift)[1:])
+    assert summary["cells"][0]["training"] == RECIPE_CONFIGS.training_for(
+        "rcp", grid.argv(lift)[1:]
+    )
 
 
 def test_goals_compare_rcp_with_its_targets_and_with_act_on_shared_seeds():
@@ -504,7 +525,7 @@ def test_goals_compare_rcp_with_its_targets_and_with_act_on_shared_seeds():
 
 
 def test_the_figure_takes_a_record_whose_interval_rounds_below_its_rate(tmp_path):
-    from rcp_modules.train.grid_summary import save_success_figure
+    from rcp_modules.experiments.grid_report import save_success_figure
 
     # success.json before wilson_interval kept the rate inside its interval (rounding at 100/100)
     group = {"task": "Lift", "policy": "act", "successes": 100, "episodes": 100}

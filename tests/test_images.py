@@ -6,7 +6,8 @@ import torchvision
 from torch import nn
 
 from rcp_modules.data.buffer import make_replay_buffer
-from rcp_modules.deploy.onnx_export import export_onnx, max_abs_error, random_observations
+from rcp_modules.deploy.onnx_export import export_onnx, random_observations
+from rcp_modules.deploy.onnx_parity import max_abs_error
 from rcp_modules.deploy.onnx_policy import OnnxPolicy
 from rcp_modules.policy.encoders import (
     CameraTokenizer,
@@ -16,14 +17,8 @@ from rcp_modules.policy.encoders import (
     random_crop,
 )
 from rcp_modules.policy.presets import preset
-from rcp_modules.train.trainer import (
-    PolicySpec,
-    TrainConfig,
-    Trainer,
-    fit_normalization,
-    load_backbone_weights,
-    make_optimizer,
-)
+from rcp_modules.train.spec import PolicySpec, fit_normalization, load_backbone_weights
+from rcp_modules.train.trainer import TrainConfig, Trainer, make_optimizer
 from tests.helpers import ACTION_DIM
 
 pytest.importorskip("onnxruntime")

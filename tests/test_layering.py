@@ -5,7 +5,8 @@
 - ``envs/`` and ``data/`` import no model, training or deployment code, and ``envs/`` no
   ``data/`` (``data/`` builds on ``envs/``);
 - ``deploy/`` imports no training code and no simulator;
-- the shared base (``keys.py``, ``benchmarking.py``) imports no room;
+- ``experiments/`` (grids, sweeps, their statistics) may import every room, and no room imports it;
+- the shared base (``keys.py``, ``seeds.py``, ``files.py``, ``benchmarking.py``) imports no room;
 - nothing in ``rcp_modules`` imports the scripts around it (recipes, export, benchmarks, ...).
 """
 
@@ -17,15 +18,16 @@ from collections.abc import Iterator
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-ROOMS = {"policy", "baselines", "envs", "data", "train", "deploy"}
-BASE = {"keys", "benchmarking"}
+ROOMS = {"policy", "baselines", "envs", "data", "train", "deploy", "experiments"}
+BASE = {"keys", "seeds", "files", "benchmarking"}
 FORBIDDEN = {
-    "policy": {"baselines", "envs", "data", "train", "deploy"},
-    "baselines": {"envs", "data", "train", "deploy"},
-    "envs": {"policy", "baselines", "data", "train", "deploy"},
-    "data": {"policy", "baselines", "train", "deploy"},
-    "deploy": {"train", "envs"},
-    "train": set(),
+    "policy": {"baselines", "envs", "data", "train", "deploy", "experiments"},
+    "baselines": {"envs", "data", "train", "deploy", "experiments"},
+    "envs": {"policy", "baselines", "data", "train", "deploy", "experiments"},
+    "data": {"policy", "baselines", "train", "deploy", "experiments"},
+    "deploy": {"train", "envs", "experiments"},
+    "train": {"experiments"},
+    "experiments": set(),
     **{name: ROOMS for name in BASE},
 }
 SCRIPT_DIRS = ("recipes", "export", "benchmarks", "scripts", "tests")
@@ -142,6 +144,11 @@ def test_the_check_reports_each_kind_of_wrong_import(tmp_path):
             "rcp_modules/data/buffer.py": "import rcp_modules.baselines.act\n",
             "rcp_modules/train/__init__.py": "from rcp_modules.deploy import export\n",
             "rcp_modules/train/recipe.py": "import recipes.bc_rcp\nfrom to_onnx import main\n",
+            "rcp_modules/train/grid.py": "from rcp_modules.experiments.grid import Grid\n",
+            "rcp_modules/experiments/__init__.py": "",
+            "rcp_modules/experiments/sweep.py": (
+                "from rcp_modules.train.recipe import run\nfrom rcp_modules.deploy import export\n"
+            ),
             "rcp_modules/deploy/__init__.py": "",
             "rcp_modules/deploy/export.py": "from . import policy\nfrom rcp_modules.train import recipe\n",
             "rcp_modules/baselines/__init__.py": "",
@@ -153,12 +160,13 @@ def test_the_check_reports_each_kind_of_wrong_import(tmp_path):
         "rcp_modules/data/buffer.py:1: data imports rcp_modules.baselines.act",
         "rcp_modules/deploy/export.py:2: deploy imports rcp_modules.train",
         "rcp_modules/envs/env.py:2: envs imports rcp_modules.data.x",
-        "rcp_modules/flat.py: in no room (baselines, data, deploy, envs, policy, train) "
-        "and not benchmarking, keys",
+        "rcp_modules/flat.py: in no room (baselines, data, deploy, envs, experiments, policy, "
+        "train) and not benchmarking, files, keys, seeds",
         "rcp_modules/keys.py:1: keys imports rcp_modules.policy",
         "rcp_modules/policy/cascade.py:4: policy imports rcp_modules.envs",
         "rcp_modules/policy/cascade.py:6: policy imports rcp_modules.train.trainer",
         "rcp_modules/policy/tree.py:1: policy imports rcp_modules.deploy",
+        "rcp_modules/train/grid.py:1: train imports rcp_modules.experiments.grid",
         "rcp_modules/train/recipe.py:1: imports recipes.bc_rcp (scripts import the library, not the other way)",
         "rcp_modules/train/recipe.py:2: imports to_onnx (scripts import the library, not the other way)",
     ]

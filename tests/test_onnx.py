@@ -11,18 +11,13 @@ import torch
 
 from rcp_modules.data.buffer import load_observations, load_windows
 from rcp_modules.data.collect import main as collect
-from rcp_modules.deploy.onnx_export import (
-    OPSET,
-    export_onnx,
-    max_abs_error,
-    output_timesteps,
-    random_observations,
-)
+from rcp_modules.deploy.onnx_export import OPSET, export_onnx, output_timesteps, random_observations
+from rcp_modules.deploy.onnx_parity import max_abs_error
 from rcp_modules.deploy.onnx_policy import OnnxPolicy
 from rcp_modules.keys import ACTION, ACTION_CHUNK, ANCHOR_NAME, flat_name
 from rcp_modules.policy.presets import preset
 from rcp_modules.train.checkpoint import save_checkpoint
-from rcp_modules.train.trainer import PolicySpec, fit_normalization
+from rcp_modules.train.spec import PolicySpec, fit_normalization
 from tests.helpers import load_to_onnx_cli, observation_batch, tiny_policy
 
 STATE = ["robot0_eef_pos", "robot0_gripper_qpos", "object-state"]
@@ -111,7 +106,7 @@ def test_shallower_depth_gives_the_coarse_anchors(state_policy, tmp_path):
     expected = state_policy.action_normalizer.inverse(level0).numpy()
     np.testing.assert_allclose(coarse, expected, atol=TOLERANCE)
     # Coarse anchors are not consecutive actions: the executors refuse them.
-    from rcp_modules.train.evaluation import chunker_horizon
+    from rcp_modules.train.acting import chunker_horizon
 
     with pytest.raises(ValueError, match=r"exported at depth 1 of 3.*export the full depth"):
         chunker_horizon(runtime)
@@ -194,7 +189,7 @@ def test_onnx_actor_drives_the_env_like_the_torch_actor(execution, tmp_path):
 
     from rcp_modules.envs import RobosuiteEnv
     from rcp_modules.policy.cascade import CascadeActor
-    from rcp_modules.train.evaluation import executor
+    from rcp_modules.train.acting import executor
 
     env = TransformedEnv(RobosuiteEnv("Lift", horizon=12), InitTracker())
     policy = PolicySpec.from_data(tiny_config(2), env.fake_tensordict(), STATE, []).build().eval()

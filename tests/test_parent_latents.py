@@ -6,15 +6,15 @@ import pytest
 import torch
 
 from rcp_modules.deploy.onnx_export import random_observations
-from rcp_modules.train.evaluation import (
+from rcp_modules.experiments.grid_report import acting, recorded_evaluation
+from rcp_modules.train.acting import (
     EvalConfig,
     apply_acting_options,
     check_acting_options,
     evaluation_settings,
 )
-from rcp_modules.train.grid import evaluation_for
-from rcp_modules.train.grid_summary import acting, recorded_evaluation
-from tests.helpers import tiny_policy
+from rcp_modules.train.trainer import TrainConfig
+from tests.helpers import RECIPE_CONFIGS, tiny_policy
 from tests.test_act import tiny_act
 
 
@@ -66,9 +66,11 @@ def test_null_parent_latents_refine_every_level_with_the_null_token():
 def test_the_acting_option_is_recorded_only_away_from_its_default():
     """Records written before the option existed acted with parent latents, as the default."""
     default = evaluation_settings(EvalConfig())
-    assert "parent_latents" not in default and "parent_latents" not in evaluation_for()
-    null = evaluation_for(["eval.parent_latents=false"])
-    assert null == {**evaluation_for(), "parent_latents": False}
+    assert (
+        "parent_latents" not in default and "parent_latents" not in RECIPE_CONFIGS.evaluation_for()
+    )
+    null = RECIPE_CONFIGS.evaluation_for(["eval.parent_latents=false"])
+    assert null == {**RECIPE_CONFIGS.evaluation_for(), "parent_latents": False}
     assert evaluation_settings(EvalConfig(parent_latents=False)) == {
         **default,
         "parent_latents": False,
@@ -76,7 +78,7 @@ def test_the_acting_option_is_recorded_only_away_from_its_default():
     legacy = {"execution": "ensemble", "success": [True], "command": "python ..."}
     assert recorded_evaluation(legacy) != null
     assert acting(null).endswith(", null parent latents")
-    assert "latent" not in acting(evaluation_for())
+    assert "latent" not in acting(RECIPE_CONFIGS.evaluation_for())
 
 
 def test_apply_acting_options_sets_rcp_and_refuses_act():
@@ -89,11 +91,13 @@ def test_apply_acting_options_sets_rcp_and_refuses_act():
 
 def test_segment_mode_only_warns_unless_rcp_acts_with_null_latents(recwarn):
     with pytest.warns(UserWarning, match=r"eval\.parent_latents=false gives them the null token"):
-        check_acting_options("rcp", EvalConfig(), segment_ratio=1.0)
-    check_acting_options("rcp", EvalConfig(parent_latents=False), segment_ratio=1.0)
-    check_acting_options("rcp", EvalConfig(), segment_ratio=0.8)
+        check_acting_options("rcp", EvalConfig(), train=TrainConfig(segment_ratio=1.0))
+    check_acting_options(
+        "rcp", EvalConfig(parent_latents=False), train=TrainConfig(segment_ratio=1.0)
+    )
+    check_acting_options("rcp", EvalConfig(), train=TrainConfig(segment_ratio=0.8))
     check_acting_options("rcp", EvalConfig())
-    check_acting_options("act", EvalConfig(), segment_ratio=1.0)
+    check_acting_options("act", EvalConfig(), train=TrainConfig(segment_ratio=1.0))
     assert not recwarn.list
     with pytest.raises(ValueError, match=r"not 'act'"):
         check_acting_options("act", EvalConfig(parent_latents=False))

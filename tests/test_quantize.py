@@ -7,7 +7,8 @@ import onnx
 import pytest
 import torch
 
-from rcp_modules.deploy.onnx_export import export_and_check, export_onnx, random_observations
+from rcp_modules.deploy.onnx_export import export_onnx, random_observations
+from rcp_modules.deploy.onnx_parity import export_and_check
 from rcp_modules.deploy.onnx_policy import OnnxPolicy
 from rcp_modules.deploy.quantize import (
     QUANTIZATIONS,
@@ -137,7 +138,14 @@ def test_per_channel_quantization_is_named_in_its_file_record_and_graph(policy, 
     assert per_tensor["name"] == "int8" and per_tensor["per_channel"] is False
 
 
-def test_the_quantization_names_of_the_recipe_and_the_cli_are_the_exporters():
-    from rcp_modules.train import evaluation
+def test_the_recipe_and_the_cli_take_exactly_the_exporters_quantizations():
+    from rcp_modules.train.acting import EvalConfig
 
-    assert evaluation.QUANTIZATIONS == QUANTIZATIONS == load_to_onnx_cli().QUANTIZATIONS
+    cli = load_to_onnx_cli()
+    for name in QUANTIZATIONS:
+        assert EvalConfig(backend="onnx", quantize=name).quantize == name
+        assert cli.parse_args(["--quantize", name]).quantize == name
+    with pytest.raises(ValueError, match="must be null or one of"):
+        EvalConfig(backend="onnx", quantize="int4")
+    with pytest.raises(SystemExit):
+        cli.parse_args(["--quantize", "int4"])

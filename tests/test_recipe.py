@@ -10,15 +10,11 @@ from omegaconf import OmegaConf
 
 from rcp_modules.data.buffer import make_replay_buffer, window_dataset
 from rcp_modules.policy.presets import preset
+from rcp_modules.train.acting import EvalConfig
 from rcp_modules.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from rcp_modules.train.evaluation import EvalConfig, wilson_interval
-from rcp_modules.train.trainer import (
-    PolicySpec,
-    TrainConfig,
-    Trainer,
-    fit_normalization,
-    load_policy,
-)
+from rcp_modules.train.outcomes import wilson_interval
+from rcp_modules.train.spec import PolicySpec, fit_normalization, load_policy
+from rcp_modules.train.trainer import TrainConfig, Trainer
 from tests.helpers import episode
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -395,7 +391,7 @@ def test_out_of_range_config(make, match):
 
 @pytest.mark.parametrize("backend", ["csv", "wandb"])
 def test_metrics_log_backends_work_offline(tmp_path, monkeypatch, backend):
-    from rcp_modules.train.recipe import MetricsLog
+    from rcp_modules.train.metrics import MetricsLog
 
     monkeypatch.setenv("WANDB_SILENT", "true")
     metrics = MetricsLog(tmp_path, backend, project="rcp-test", mode="offline")
@@ -504,7 +500,7 @@ def test_a_run_killed_mid_training_resumes_to_the_same_final_step(tmp_path):
 def test_camera_runs_collect_and_evaluate_with_workers_by_default():
     from hydra import compose, initialize_config_dir
 
-    from rcp_modules.train.recipe import workers
+    from rcp_modules.train.run_config import workers
 
     with initialize_config_dir(str(ROOT / "recipes" / "config"), version_base=None):
         state, rgb = compose("bc_rcp"), compose("bc_rcp", ["obs=rgb"])
@@ -602,7 +598,7 @@ def test_runs_that_need_the_same_demos_collect_them_once(tmp_path, monkeypatch):
 def test_a_task_sets_rcp_defaults_that_model_overrides_replace():
     from hydra import compose, initialize_config_dir
 
-    from rcp_modules.train.recipe import model_config
+    from rcp_modules.train.run_config import model_config
 
     with initialize_config_dir(str(ROOT / "recipes" / "config"), version_base=None):
         two_arm = compose("bc_rcp", ["env=TwoArmLift"])
@@ -619,7 +615,8 @@ def test_a_task_sets_rcp_defaults_that_model_overrides_replace():
 def test_the_camera_trunk_and_tokens_come_from_the_obs_group():
     from hydra import compose, initialize_config_dir
 
-    from rcp_modules.train.recipe import camera_settings, model_config
+    from rcp_modules.policy.presets import camera_settings
+    from rcp_modules.train.run_config import model_config
 
     with initialize_config_dir(str(ROOT / "recipes" / "config"), version_base=None):
         state = compose("bc_rcp", ["++obs.trunk=conv"])

@@ -7,14 +7,9 @@ import pytest
 
 from rcp_modules.data.collect import CollectConfig, collect
 from rcp_modules.data.env_meta import dataset_env
+from rcp_modules.data.errors import DatasetError
 from rcp_modules.data.render import RenderConfig, main, render, rendered_env_args
-from rcp_modules.data.robomimic import (
-    DatasetError,
-    read_dataset_env,
-    read_env_args,
-    read_meta,
-    read_robomimic,
-)
+from rcp_modules.data.robomimic import read_dataset_env, read_env_args, read_meta, read_robomimic
 
 CAMERAS = ["agentview", "robot0_eye_in_hand"]
 SIZE = 32

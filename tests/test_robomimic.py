@@ -2,8 +2,8 @@ import h5py
 import numpy as np
 import pytest
 
+from rcp_modules.data.errors import DatasetError
 from rcp_modules.data.robomimic import (
-    DatasetError,
     RobomimicWriter,
     demo_names,
     read_env_args,

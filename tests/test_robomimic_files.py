@@ -14,13 +14,9 @@ from omegaconf import OmegaConf
 from rcp_modules.data.buffer import load_windows
 from rcp_modules.data.collect import CollectConfig, collect, make_env, record_episode
 from rcp_modules.data.env_meta import controller_action_space, dataset_env
+from rcp_modules.data.errors import DatasetError
 from rcp_modules.data.playback import make_env_from_metadata, play_back
-from rcp_modules.data.robomimic import (
-    DatasetError,
-    read_dataset_env,
-    read_meta,
-    read_robomimic,
-)
+from rcp_modules.data.robomimic import read_dataset_env, read_meta, read_robomimic
 from rcp_modules.train import recipe
 from rcp_modules.train.checkpoint import load_checkpoint
 from rcp_modules.train.dataset_config import ConfigError, configure_from_dataset, explicit_keys

@@ -6,16 +6,29 @@ from pathlib import Path
 
 import pytest
 
-from rcp_modules.train.grid import Grid, cells
-from rcp_modules.train.sweep import SWEEPS, SweepGoal, SweepRun, default_value, sweep_markdown
+from rcp_modules.experiments.cells import cells
+from rcp_modules.experiments.grid import Grid
+from rcp_modules.experiments.sweep import SweepGoal, SweepRun, default_value, sweep_markdown
+from tests.helpers import RECIPE_CONFIGS, load_script
 from tests.test_grid import FakeRecipe
+
+SWEEPS = load_script("benchmarks/sweep.py").SWEEPS
 
 
 def make_sweep(tmp_path, runner, name="horizon", values=(16, 64), run_name=None, **kwargs):
     sweep = replace(SWEEPS[name], values=values)
     run_name = run_name or f"sweep_{name}"
     return SweepRun(
-        sweep, run_name, "Square", tmp_path, "runs", tmp_path / "docs", 3, runner=runner, **kwargs
+        sweep,
+        run_name,
+        "Square",
+        tmp_path,
+        "runs",
+        tmp_path / "docs",
+        RECIPE_CONFIGS,
+        3,
+        runner=runner,
+        **kwargs,
     )
 
 
@@ -95,6 +108,7 @@ def test_the_default_value_reuses_the_report_grids_cells(tmp_path):
         tmp_path,
         Path("runs/success"),
         tmp_path / "docs" / "success.json",
+        RECIPE_CONFIGS,
         episodes=3,
         runner=FakeRecipe(tmp_path),
     )
@@ -150,7 +164,9 @@ def test_the_summary_checks_the_sweeps_goals_on_shared_training_seeds(tmp_path):
     assert "| RCP at 64 >= ACT at 64 | 83.3% | 50.0% | 0, 1 | +33.3% [" in markdown
 
     behind = replace(SWEEPS["horizon"], values=(16, 64), goals=(SweepGoal("act", 64, "rcp", 16),))
-    run = SweepRun(behind, "sweep_horizon", "Square", tmp_path, "runs", tmp_path / "docs", 3)
+    run = SweepRun(
+        behind, "sweep_horizon", "Square", tmp_path, "runs", tmp_path / "docs", RECIPE_CONFIGS, 3
+    )
     (goal,) = run.summary()["goals"]
     assert not goal["holds"] and goal["measured"] == pytest.approx(0.5)
     assert "| ACT at 64 >= RCP at 16 | 50.0% | 83.3% | 0, 1 |" in sweep_markdown(run.summary())
@@ -171,9 +187,13 @@ def test_a_subset_of_values_runs_only_those_and_the_summary_keeps_the_others(tmp
 
 
 def test_each_sweeps_default_is_the_recipes_own_value():
-    defaults = {name: default_value(sweep, "Square") for name, sweep in SWEEPS.items()}
+    defaults = {
+        name: default_value(sweep, "Square", RECIPE_CONFIGS) for name, sweep in SWEEPS.items()
+    }
     assert defaults == {"horizon": 16, "demos": 100, "preset": "small", "segment_ratio": 0.8}
-    assert default_value(replace(SWEEPS["horizon"], values=(32, 64)), "Square") is None
+    assert (
+        default_value(replace(SWEEPS["horizon"], values=(32, 64)), "Square", RECIPE_CONFIGS) is None
+    )
 
 
 class WorseAt64(FakeRecipe):

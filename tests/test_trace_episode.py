@@ -10,7 +10,7 @@ from omegaconf import OmegaConf
 
 from rcp_modules.policy.presets import preset
 from rcp_modules.train.checkpoint import save_checkpoint
-from rcp_modules.train.trainer import PolicySpec
+from rcp_modules.train.spec import PolicySpec
 from tests.helpers import load_to_onnx_cli
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "trace_episode.py"

@@ -28,10 +28,25 @@ from torchrl.objectives import ACTLoss
 
 from rcp_modules.keys import ACTION, ACTION_CHUNK, ACTION_IS_PAD
 from rcp_modules.policy.cascade import ChunkActor
+from rcp_modules.policy.family import PolicyFamily
 from rcp_modules.policy.loss import masked_l1
 from rcp_modules.policy.normalize import Stats, ZScore, set_stats
 from rcp_modules.policy.presets import check_fields, from_preset
 from rcp_modules.policy.validation import check_batch, check_input
+
+__all__ = [
+    "ACT",
+    "ACT_PRESETS",
+    "FLAT_OBSERVATION",
+    "NORMALIZED_CHUNK",
+    "ACTActor",
+    "ACTConfig",
+    "ACTPolicy",
+    "ACTTrainingLoss",
+    "act_model",
+    "act_preset",
+    "padding_masked_act_objective",
+]
 
 FLAT_OBSERVATION = ("act", "observation")
 NORMALIZED_CHUNK = ("act", "action_chunk")
@@ -271,3 +286,27 @@ class ACTTrainingLoss(nn.Module):
         observation, chunk, valid = self._normalized(tensordict)
         predicted, _, _ = self.policy.model(observation)
         return {"l1_chunk": masked_l1(predicted, chunk, valid)}
+
+
+def _build_act(
+    config: ACTConfig,
+    action_dim: int,
+    state_shapes: Mapping[NestedKey, int],
+    camera_shapes: Mapping[NestedKey, tuple[int, int]],
+) -> ACTPolicy:
+    return ACTPolicy(config, action_dim, state_shapes)
+
+
+ACT = PolicyFamily(
+    name="act",
+    config_class=ACTConfig,
+    preset=act_preset,
+    build=_build_act,
+    actor=ACTActor,
+    loss=lambda policy, config: ACTTrainingLoss(policy),
+    recipe="bc_act",
+    horizon_field="chunk_size",
+    cameras=False,
+    anchor_as_state=True,
+)
+"""TorchRL's ACT behind our keys: one flat low-dimensional vector in, the anchor among it."""

@@ -19,6 +19,16 @@ from torchrl.envs import ActionChunkTransform
 from rcp_modules.data.robomimic import Episode, read_robomimic
 from rcp_modules.keys import ACTION, ACTION_CHUNK, ACTION_IS_PAD, OBSERVATION
 
+__all__ = [
+    "EPISODE",
+    "STEP",
+    "episode_tensordict",
+    "load_observations",
+    "load_windows",
+    "make_replay_buffer",
+    "window_dataset",
+]
+
 EPISODE = "episode"
 STEP = "step"
 

@@ -6,7 +6,7 @@
 
 Only successful episodes are kept; attempts continue (seeds ``seed, seed+1, ...``) until ``n``
 are recorded or ``max_attempts`` (default ``2*n + 10``) is spent. Demo seeds start at ``seed``;
-evaluation uses seeds from :data:`EVAL_SEED_OFFSET` on, which demos never reach.
+evaluation uses seeds from :data:`~rcp_modules.seeds.EVAL_SEED_OFFSET` on, which demos never reach.
 """
 
 from __future__ import annotations
@@ -29,11 +29,20 @@ from rcp_modules.data.robomimic import Episode, RobomimicWriter
 from rcp_modules.envs import RobosuiteEnv
 from rcp_modules.envs.robosuite_env import default_horizon, robot_count
 from rcp_modules.keys import ACTION, OBSERVATION
+from rcp_modules.seeds import EVAL_SEED_OFFSET
 
-EVAL_SEED_OFFSET = 1_000_000
-"""The first evaluation seed of reported results; demo seeds stay below it."""
-TUNING_SEED_OFFSET = 2_000_000
-"""The first evaluation seed for choosing hyperparameters, kept apart from the reported seeds."""
+__all__ = [
+    "CollectConfig",
+    "collect",
+    "env_args",
+    "file_meta",
+    "main",
+    "make_env",
+    "parse_config",
+    "record_episode",
+    "replay_episode",
+    "restore_state",
+]
 
 
 @dataclass
@@ -73,6 +82,7 @@ class CollectConfig:
 
 
 def make_env(config: CollectConfig) -> RobosuiteEnv:
+    """The env a collection records in: its task, robot, action space, cameras and horizon."""
     return RobosuiteEnv(
         config.env,
         robot=config.robot,

@@ -17,6 +17,22 @@ from typing import Any
 
 from rcp_modules.envs.robosuite_env import default_horizon, robosuite_kwargs, robot_count
 
+__all__ = [
+    "ANCHORS",
+    "CONTROLLERS",
+    "ENV_SETS",
+    "FORMAT_VERSION",
+    "RCP_ATTR",
+    "ROBOSUITE",
+    "DatasetEnv",
+    "anchor_definition",
+    "controller_action_space",
+    "dataset_env",
+    "make_env_args",
+    "per_robot",
+    "robot_names",
+]
+
 ROBOSUITE = 1
 """robomimic's ``EnvType.ROBOSUITE_TYPE``, the ``type`` of ``env_args``."""
 RCP_ATTR = "rcp"
@@ -24,10 +40,6 @@ RCP_ATTR = "rcp"
 FORMAT_VERSION = 2
 """2: robomimic names and ``env_args``; 1 (no ``rcp`` attribute): robosuite's names and the
 project's own ``env_kwargs`` (``action_space``, ``cameras``, ``image_size``, ...)."""
-
-ENV_TO_FILE_OBS = {"object-state": "object"}
-"""robosuite observation name -> robomimic file name, where they differ."""
-FILE_TO_ENV_OBS = {file: env for env, file in ENV_TO_FILE_OBS.items()}
 
 ANCHORS = {
     "joint_position": "the 7 measured joint positions + the gripper state (sign of the last "
@@ -67,11 +79,6 @@ ENV_SETS = frozenset(
 """``robosuite.make`` arguments that :class:`RobosuiteEnv` sets from its own arguments."""
 
 
-def file_obs_name(name: str) -> str:
-    """The name of an env observation in a robomimic file (``object-state`` -> ``object``)."""
-    return ENV_TO_FILE_OBS.get(name, name)
-
-
 def robot_names(env_kwargs: Mapping[str, Any]) -> list[str]:
     """The ``robots`` of ``robosuite.make``'s arguments, as a list (robosuite takes a string too)."""
     robots = env_kwargs.get("robots", ["Panda"])
@@ -86,11 +93,6 @@ def per_robot(names: Sequence[str], robots: int) -> list[str]:
     own = [n.removeprefix("robot0_") for n in names if n.startswith("robot0_")]
     shared = [n for n in names if not prefix.match(n)]
     return [f"robot{i}_{n}" for i in range(robots) for n in own] + shared
-
-
-def env_obs_name(name: str) -> str:
-    """The env's name of an observation, given by either name (``object`` -> ``object-state``)."""
-    return FILE_TO_ENV_OBS.get(name, name)
 
 
 @dataclass

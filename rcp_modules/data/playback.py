@@ -14,6 +14,8 @@ from typing import Any
 import numpy as np
 import robosuite
 
+__all__ = ["ROBOMIMIC_FLAGS", "make_env_from_metadata", "play_back"]
+
 ROBOMIMIC_FLAGS = {
     "has_renderer": False,
     "has_offscreen_renderer": False,

@@ -20,21 +20,25 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from rcp_modules.data.env_meta import (
-    FORMAT_VERSION,
-    RCP_ATTR,
-    DatasetEnv,
-    dataset_env,
-    env_obs_name,
-    file_obs_name,
-    robot_names,
-)
-from rcp_modules.envs.action_spaces import GRIPPER_OPEN, action_space, gripper_state
+from rcp_modules.data.anchors import derive_anchor
+from rcp_modules.data.env_meta import FORMAT_VERSION, RCP_ATTR, DatasetEnv, dataset_env, robot_names
+from rcp_modules.data.errors import DatasetError, dataset_error
+from rcp_modules.data.obs_names import env_obs_name, file_obs_name
+from rcp_modules.files import AtomicTarget
 from rcp_modules.keys import ANCHOR_NAME, IMAGE_SUFFIX
 
-
-class DatasetError(ValueError):
-    """A robomimic file that cannot be used; the message names the file, the demo and the key."""
+__all__ = [
+    "Episode",
+    "RobomimicWriter",
+    "demo_names",
+    "from_file_layout",
+    "observation_names",
+    "read_dataset_env",
+    "read_env_args",
+    "read_masks",
+    "read_meta",
+    "read_robomimic",
+]
 
 
 @dataclass
@@ -89,8 +93,8 @@ class RobomimicWriter:
             raise ValueError(f"valid_fraction must be in [0, 1), got {valid_fraction}")
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._tmp = self.path.with_name(self.path.name + ".tmp")
-        self._file = h5py.File(self._tmp, "w")
+        self._target = AtomicTarget(self.path)
+        self._file = h5py.File(self._target.tmp, "w")
         self._data = self._file.create_group("data")
         self._data.attrs["env_args"] = json.dumps(dict(env_args))
         self._data.attrs[RCP_ATTR] = json.dumps({**(meta or {}), "format_version": FORMAT_VERSION})
@@ -150,13 +154,13 @@ class RobomimicWriter:
             group.create_dataset(key, data=np.array(names, dtype="S"))
         self._file.close()
         self._file = None
-        os.replace(self._tmp, self.path)
+        self._target.commit()
 
     def abort(self) -> None:
         if self._file is not None:
             self._file.close()
             self._file = None
-        self._tmp.unlink(missing_ok=True)
+        self._target.discard()
 
     def __enter__(self) -> RobomimicWriter:
         return self
@@ -166,13 +170,6 @@ class RobomimicWriter:
             self.close()
         else:
             self.abort()
-
-
-def dataset_error(path, demo: str | None, key: str | None, problem: str) -> DatasetError:
-    where = ", ".join(
-        p for p in (f"demo {demo!r}" if demo else "", f"key {key!r}" if key else "") if p
-    )
-    return DatasetError(f"{path}: {where + ': ' if where else ''}{problem}")
 
 
 def _sorted_demos(names) -> list[str]:
@@ -297,43 +294,10 @@ def _read_demo(path, group, name, obs_keys, action_space_name, with_states, robo
             raise dataset_error(
                 path, name, key, f"missing {'group' if key == 'obs' else 'dataset'} {key!r}"
             )
-    actions = np.asarray(group["actions"][()])
-    if actions.dtype.kind not in "fiu":
-        raise dataset_error(
-            path, name, "actions", f"expected a float array, got dtype {actions.dtype}"
-        )
-    actions = actions.astype(np.float32)
-    if actions.ndim != 2 or len(actions) == 0:
-        raise dataset_error(
-            path,
-            name,
-            "actions",
-            f"expected a non-empty [T, A] array, got shape {list(actions.shape)}",
-        )
+    actions = _read_actions(path, group, name)
     n = len(actions)
-    if not np.isfinite(actions).all():
-        step = int(np.nonzero(~np.isfinite(actions).all(axis=1))[0][0])
-        raise dataset_error(path, name, "actions", f"NaN or inf at step {step}")
-    declared = group.attrs.get("num_samples")
-    if declared is not None and int(declared) != n:
-        raise dataset_error(
-            path, name, "num_samples", f"attribute says {int(declared)} steps, 'actions' has {n}"
-        )
-    stored = {env_obs_name(key): key for key in group["obs"].keys()}  # env name -> file name
-    keys = list(stored) if obs_keys is None else [env_obs_name(key) for key in obs_keys]
-    obs = {}
-    for key in keys:
-        if key in stored:
-            value = from_file_layout(key, group["obs"][stored[key]][()])
-            obs[key] = _checked(path, name, f"obs/{stored[key]}", value, n)
-        elif not (key == ANCHOR_NAME and action_space_name is not None):
-            raise dataset_error(
-                path,
-                name,
-                f"obs/{file_obs_name(key)}",
-                f"missing observation; the demo has {sorted(group['obs'].keys())}",
-            )
-    wants_anchor = obs_keys is None or ANCHOR_NAME in keys
+    obs = _read_observations(path, group, name, obs_keys, action_space_name, n)
+    wants_anchor = obs_keys is None or ANCHOR_NAME in {env_obs_name(k) for k in obs_keys}
     if wants_anchor and ANCHOR_NAME not in obs and action_space_name is not None:
         obs[ANCHOR_NAME] = derive_anchor(
             path, name, group["obs"], actions, action_space_name, robots
@@ -365,6 +329,56 @@ def _read_demo(path, group, name, obs_keys, action_space_name, with_states, robo
     )
 
 
+def _read_actions(path, group, name) -> np.ndarray:
+    """A demo's ``actions`` as float32 ``[T, A]``, checked: numeric, non-empty, finite, as long
+    as its ``num_samples`` says."""
+    actions = np.asarray(group["actions"][()])
+    if actions.dtype.kind not in "fiu":
+        raise dataset_error(
+            path, name, "actions", f"expected a float array, got dtype {actions.dtype}"
+        )
+    actions = actions.astype(np.float32)
+    if actions.ndim != 2 or len(actions) == 0:
+        raise dataset_error(
+            path,
+            name,
+            "actions",
+            f"expected a non-empty [T, A] array, got shape {list(actions.shape)}",
+        )
+    if not np.isfinite(actions).all():
+        step = int(np.nonzero(~np.isfinite(actions).all(axis=1))[0][0])
+        raise dataset_error(path, name, "actions", f"NaN or inf at step {step}")
+    declared = group.attrs.get("num_samples")
+    if declared is not None and int(declared) != len(actions):
+        raise dataset_error(
+            path,
+            name,
+            "num_samples",
+            f"attribute says {int(declared)} steps, 'actions' has {len(actions)}",
+        )
+    return actions
+
+
+def _read_observations(path, group, name, obs_keys, action_space_name, n) -> dict:
+    """A demo's observations ``obs_keys`` (all with ``None``) by robosuite's names, each checked
+    against the ``n`` steps; the anchor may be missing when it can be derived."""
+    stored = {env_obs_name(key): key for key in group["obs"].keys()}  # env name -> file name
+    keys = list(stored) if obs_keys is None else [env_obs_name(key) for key in obs_keys]
+    obs = {}
+    for key in keys:
+        if key in stored:
+            value = from_file_layout(key, group["obs"][stored[key]][()])
+            obs[key] = _checked(path, name, f"obs/{stored[key]}", value, n)
+        elif not (key == ANCHOR_NAME and action_space_name is not None):
+            raise dataset_error(
+                path,
+                name,
+                f"obs/{file_obs_name(key)}",
+                f"missing observation; the demo has {sorted(group['obs'].keys())}",
+            )
+    return obs
+
+
 def _checked(path, demo, key, value, n, keep_precision: bool = False) -> np.ndarray:
     value = np.asarray(value)
     if key.endswith(IMAGE_SUFFIX) and value.dtype != np.uint8:
@@ -380,39 +394,3 @@ def _checked(path, demo, key, value, n, keep_precision: bool = False) -> np.ndar
     if value.dtype.kind == "f" and not keep_precision:
         value = value.astype(np.float32)
     return value
-
-
-def previous_gripper_states(commands: np.ndarray) -> list[float]:
-    """The gripper state before each step of a demo, from its gripper commands ``[T]``."""
-    states = [GRIPPER_OPEN]
-    for command in commands[:-1]:
-        states.append(gripper_state(command, states[-1]))
-    return states
-
-
-def derive_anchor(
-    path, demo, obs_group, actions: np.ndarray, action_space_name: str, robots: int = 1
-) -> np.ndarray:
-    """The anchor of a file that does not store one: per robot, its state + the gripper state
-    that the previous commands left (:func:`gripper_state`, as the env computes it)."""
-    space = action_space(action_space_name)
-    width = actions.shape[1] // robots  # each robot's arm + gripper
-    anchors = []
-    for robot in range(robots):
-        prefix = f"robot{robot}_"
-        grippers = previous_gripper_states(actions[:, (robot + 1) * width - 1])
-        if action_space_name != "joint_position":
-            anchors.append(np.stack([space.anchor({}, g) for g in grippers]))
-            continue
-        key = f"{prefix}joint_pos"
-        if key not in obs_group:
-            raise dataset_error(
-                path, demo, f"obs/{key}", "needed to derive the joint-position anchor"
-            )
-        joints = obs_group[key][()]
-        anchors.append(
-            np.stack(
-                [space.anchor({key: q}, g, prefix) for q, g in zip(joints, grippers, strict=True)]
-            )
-        )
-    return np.concatenate(anchors, axis=-1)  # [T, robots * width]

@@ -15,6 +15,8 @@ from rcp_modules.baselines.act import ACTPolicy
 from rcp_modules.deploy.onnx_export import export_graph, random_observations
 from rcp_modules.keys import ACTION_CHUNK, flat_name
 
+__all__ = ["ACTChunk", "act_metadata", "export_act"]
+
 
 class ACTChunk(nn.Module):
     """An ``ACTModel``'s inference chunk: flat observation ``[B, obs_dim]`` to ``[B, chunk_size, A]``."""

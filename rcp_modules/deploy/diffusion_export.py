@@ -26,6 +26,15 @@ from torchrl.modules import DiffusionActor
 
 from rcp_modules.deploy.onnx_export import export_graph
 
+__all__ = [
+    "SAMPLERS",
+    "DenoisingChain",
+    "chain_inputs",
+    "chain_metadata",
+    "ddim_timesteps",
+    "export_diffusion",
+]
+
 SAMPLERS = ("ddpm", "ddim")
 OBSERVATION_INPUT, NOISE_INPUT, ACTION_OUTPUT = "observation", "noise", "action"
 

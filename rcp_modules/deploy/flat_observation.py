@@ -14,6 +14,8 @@ from torch import Tensor, nn
 
 from rcp_modules.policy.encoders import camera_trunk, centre_crop
 
+__all__ = ["FlatObservation", "FromObservation", "ImageFeatures"]
+
 
 class ImageFeatures(nn.Module):
     """uint8 ``[B, 3, H, W]`` to trunk features ``[B, C]`` (centre crop, trunk, average pool)."""

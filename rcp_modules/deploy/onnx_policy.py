@@ -16,6 +16,8 @@ from tensordict.utils import NestedKey
 from rcp_modules.keys import ACTION_CHUNK, key_name, nested_key
 from rcp_modules.policy.validation import check_batch, check_input, missing_keys_error
 
+__all__ = ["METADATA_PREFIX", "ONNX_DTYPES", "OnnxPolicy", "session_options"]
+
 ONNX_DTYPES = {"tensor(float)": torch.float32, "tensor(uint8)": torch.uint8}
 METADATA_PREFIX = "rcp."
 

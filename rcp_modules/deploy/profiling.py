@@ -16,6 +16,8 @@ import onnxruntime as ort
 
 from rcp_modules.deploy.onnx_policy import session_options
 
+__all__ = ["OnnxProfile", "onnx_op_profile", "optimized_node_counts", "random_feed"]
+
 
 def random_feed(session, seed: int = 0) -> dict[str, np.ndarray]:
     """Batch-1 random inputs for an onnxruntime session: uint8 images, standard-normal floats."""

@@ -23,6 +23,20 @@ from typing import Any
 import numpy as np
 
 from rcp_modules.deploy.onnx_policy import METADATA_PREFIX
+from rcp_modules.files import AtomicTarget
+
+__all__ = [
+    "INT8",
+    "INT8_PER_CHANNEL",
+    "QUANTIZATIONS",
+    "QUANTIZATION_ARGS",
+    "QUANTIZER",
+    "chunk_differences",
+    "fold_constants",
+    "gemms_to_matmuls",
+    "narrow_matmuls",
+    "quantize_int8",
+]
 
 INT8 = "int8"
 INT8_PER_CHANNEL = "int8_channel"
@@ -116,6 +130,36 @@ def narrow_matmuls(model, width: int) -> list[str]:
     ]
 
 
+def _quantized_model(
+    source: str | os.PathLike, reduce_range: bool, per_channel: bool, fp32_below: int
+) -> tuple[Any, int, list[str]]:
+    """The int8 model of ``source`` (constants folded, ``Gemm`` rewritten as ``MatMul``, the
+    narrow ``MatMul`` kept fp32), the ``Gemm`` count rewritten and the names of the kept nodes."""
+    import onnx
+    from onnxruntime.quantization import QuantType, quantize_dynamic
+
+    with tempfile.TemporaryDirectory(prefix="rcp-int8-") as workdir:
+        folded = Path(workdir) / "folded.onnx"
+        fold_constants(source, folded)
+        model = onnx.load(str(folded))
+        rewritten = gemms_to_matmuls(model)
+        kept = narrow_matmuls(model, fp32_below)
+        matmuls = Path(workdir) / "matmul.onnx"
+        onnx.save_model(model, str(matmuls))
+        quantized = Path(workdir) / "int8.onnx"
+        with _quiet_quantizer():
+            quantize_dynamic(
+                str(matmuls),
+                str(quantized),
+                op_types_to_quantize=["MatMul"],
+                nodes_to_exclude=kept,
+                per_channel=per_channel,
+                reduce_range=reduce_range,
+                weight_type=QuantType.QInt8,
+            )
+        return onnx.load(str(quantized)), rewritten, kept
+
+
 def quantize_int8(
     source: str | os.PathLike,
     target: str | os.PathLike,
@@ -137,7 +181,6 @@ def quantize_int8(
     arguments make.
     """
     import onnx
-    from onnxruntime.quantization import QuantType, quantize_dynamic
 
     if name is None:
         name = INT8_PER_CHANNEL if per_channel else INT8
@@ -146,38 +189,15 @@ def quantize_int8(
     metadata = {
         p.key: p.value for p in onnx.load(str(source), load_external_data=False).metadata_props
     }
-    with tempfile.TemporaryDirectory(prefix="rcp-int8-") as workdir:
-        folded = Path(workdir) / "folded.onnx"
-        fold_constants(source, folded)
-        model = onnx.load(str(folded))
-        rewritten = gemms_to_matmuls(model)
-        kept = narrow_matmuls(model, fp32_below)
-        matmuls = Path(workdir) / "matmul.onnx"
-        onnx.save_model(model, str(matmuls))
-        quantized = Path(workdir) / "int8.onnx"
-        with _quiet_quantizer():
-            quantize_dynamic(
-                str(matmuls),
-                str(quantized),
-                op_types_to_quantize=["MatMul"],
-                nodes_to_exclude=kept,
-                per_channel=per_channel,
-                reduce_range=reduce_range,
-                weight_type=QuantType.QInt8,
-            )
-        model = onnx.load(str(quantized))
+    model, rewritten, kept = _quantized_model(source, reduce_range, per_channel, fp32_below)
     del model.metadata_props[:]
     for key, value in {**metadata, METADATA_PREFIX + "quantization": json.dumps(name)}.items():
         entry = model.metadata_props.add()
         entry.key, entry.value = key, value
     onnx.checker.check_model(model)
     quantized_nodes = sum(node.op_type == "MatMulInteger" for node in model.graph.node)
-    tmp = target.with_name(f".{target.name}.tmp")
-    try:
+    with AtomicTarget(target) as tmp:
         onnx.save_model(model, str(tmp))
-        os.replace(tmp, target)
-    finally:
-        tmp.unlink(missing_ok=True)
     return {
         "type": INT8,
         "name": name,

@@ -20,6 +20,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+__all__ = [
+    "ACTION_SPACES",
+    "GRIPPER_OPEN",
+    "JOINT_KP",
+    "ActionSpace",
+    "action_space",
+    "gripper_state",
+]
+
 GRIPPER_OPEN = -1.0
 JOINT_KP = 1000
 

@@ -13,6 +13,8 @@ from tensordict import TensorDict
 from rcp_modules.envs.robosuite_env import RobosuiteEnv
 from rcp_modules.keys import ACTION, OBSERVATION, SUCCESS
 
+__all__ = ["TASKS", "RobosuiteGymEnv", "register_gym_envs"]
+
 TASKS = ("Lift", "Stack", "PickPlaceCan", "NutAssemblySquare", "TwoArmLift", "TwoArmHandover")
 
 

@@ -33,6 +33,22 @@ from torchrl.envs import EnvBase
 from rcp_modules.envs.action_spaces import GRIPPER_OPEN, action_space, gripper_state
 from rcp_modules.keys import ACTION, ANCHOR, IMAGE_SUFFIX, OBSERVATION, SUCCESS
 
+__all__ = [
+    "MODEL_SEED",
+    "TASK_HORIZONS",
+    "TWO_ARM_CONFIGURATION",
+    "UNSTABLE",
+    "RobosuiteEnv",
+    "default_horizon",
+    "gripper_indices",
+    "make_render_current",
+    "make_robosuite",
+    "robosuite_kwargs",
+    "robot_count",
+    "simplify_rendering",
+    "upright",
+]
+
 logger = logging.getLogger(__name__)
 UNSTABLE = (
     mujoco.mjtWarning.mjWARN_BADQPOS,

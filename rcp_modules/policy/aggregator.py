@@ -7,6 +7,8 @@ from torch import Tensor, nn
 
 from rcp_modules.policy.layers import MultiHeadAttention
 
+__all__ = ["LatentAggregator"]
+
 
 class LatentAggregator(nn.Module):
     """``z^l`` ``[B, N, k, D]`` to the parent latent ``t_latent^l`` ``[B, N, D]`` its children share."""

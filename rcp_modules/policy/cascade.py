@@ -21,6 +21,8 @@ from rcp_modules.policy.presets import RCPConfig
 from rcp_modules.policy.tree import CascadeTree
 from rcp_modules.policy.validation import check_batch, check_input, missing_keys_error
 
+__all__ = ["CascadeActor", "ChunkActor", "RecursiveCascadePolicy", "residual_mask"]
+
 
 def residual_mask(config: RCPConfig, action_dim: int) -> Tensor:
     """``[A]``: 1 in the dims ``start_residual`` offsets from a segment's start, else 0."""

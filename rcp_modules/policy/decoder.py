@@ -6,6 +6,8 @@ from torch import Tensor, nn
 
 from rcp_modules.policy.layers import mlp
 
+__all__ = ["WaypointDecoder"]
+
 
 class WaypointDecoder(nn.Module):
     """``[..., D]`` features to ``[..., A]`` z-scored actions."""

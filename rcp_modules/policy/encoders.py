@@ -23,6 +23,25 @@ from rcp_modules.policy.normalize import ZScore
 from rcp_modules.policy.presets import CAMERA_TRUNKS
 from rcp_modules.policy.validation import check_batch, check_input
 
+__all__ = [
+    "CONV_WIDTHS",
+    "IMAGENET_MEAN",
+    "IMAGENET_STD",
+    "CameraTokenizer",
+    "ImageCrop",
+    "ObservationEncoder",
+    "SpatialSoftmax",
+    "StateTokenizer",
+    "WaypointEncoder",
+    "camera_trunk",
+    "centre_crop",
+    "conv_trunk",
+    "random_crop",
+    "resnet18_trunk",
+    "sinusoidal_positions_2d",
+    "trunk_channels",
+]
+
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 

@@ -17,6 +17,14 @@ from torchrl.modules import MultiStepActorWrapper
 
 from rcp_modules.keys import ACTION, ACTION_CHUNK
 
+__all__ = [
+    "INIT_KEY",
+    "ChunkExecutor",
+    "TemporalEnsembleActor",
+    "chunk_executor",
+    "ensemble_weights",
+]
+
 INIT_KEY = "is_init"
 
 

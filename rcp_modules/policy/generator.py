@@ -16,6 +16,8 @@ from torch import Tensor, nn
 
 from rcp_modules.policy.layers import FeedForward, KeyValue, MultiHeadAttention
 
+__all__ = ["GeneratorBlock", "RecursiveGenerator"]
+
 LEVEL, LATENT, START, END, FIRST_MASK = range(5)
 
 

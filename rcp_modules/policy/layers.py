@@ -6,6 +6,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+__all__ = ["FeedForward", "KeyValue", "MultiHeadAttention", "SelfAttentionBlock", "mlp"]
+
 KeyValue = tuple[Tensor, Tensor]
 """Projected attention keys and values, each ``[B, h, T, D/h]`` (``[B, T, D]`` in an ONNX export)."""
 

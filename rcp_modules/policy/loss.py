@@ -14,6 +14,8 @@ from torchrl.objectives import LossModule
 from rcp_modules.keys import ACTION_CHUNK, ACTION_IS_PAD
 from rcp_modules.policy.cascade import CascadeActor, RecursiveCascadePolicy
 
+__all__ = ["RCPLoss", "gather_waypoints", "masked_l1"]
+
 SEGMENT, CASCADE = "segment", "cascade"
 
 

@@ -14,6 +14,8 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torch import Tensor, nn
 
+__all__ = ["MIN_STD", "Stats", "ZScore", "compute_stats", "set_stats"]
+
 MIN_STD = 1e-3
 
 

@@ -2,10 +2,23 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 from typing import Any, ClassVar, TypeVar
 
 from rcp_modules.policy.tree import tree_depth
+
+__all__ = [
+    "CAMERA_TRUNKS",
+    "DEFAULT_DEPTH",
+    "PRESETS",
+    "C",
+    "RCPConfig",
+    "camera_settings",
+    "check_fields",
+    "from_preset",
+    "preset",
+]
 
 C = TypeVar("C")
 DEFAULT_DEPTH = 2
@@ -168,3 +181,23 @@ def preset(name: str, **overrides: Any) -> RCPConfig:
     if "horizon" in overrides:
         overrides.setdefault("depth", None)
     return from_preset(RCPConfig, PRESETS, name, overrides, "preset")
+
+
+def camera_settings(obs: Mapping[str, Any]) -> dict[str, Any]:
+    """The RCPConfig fields an observation set (the recipe's ``obs`` group, as a plain mapping)
+    sets: its centre crop, camera trunk and keypoints (``image_crop``, ``camera_trunk``,
+    ``camera_keypoints``); nothing without cameras."""
+    if not obs.get("cameras"):
+        return {}
+    settings: dict[str, Any] = {}
+    if obs.get("crop") is not None:
+        if not 1 <= obs["crop"] <= obs["image_size"]:
+            raise ValueError(
+                f"obs.crop={obs['crop']} must be in [1, obs.image_size={obs['image_size']}]"
+            )
+        settings["image_crop"] = int(obs["crop"])
+    if obs.get("trunk") is not None:
+        settings["camera_trunk"] = str(obs["trunk"])
+    if obs.get("keypoints") is not None:
+        settings["camera_keypoints"] = int(obs["keypoints"])
+    return settings

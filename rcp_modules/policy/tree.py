@@ -18,6 +18,8 @@ from functools import cached_property
 import torch
 from torch import Tensor
 
+__all__ = ["CascadeTree", "SegmentTable", "split_anchors", "split_segments", "tree_depth"]
+
 
 @dataclass(frozen=True)
 class SegmentTable:

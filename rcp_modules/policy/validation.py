@@ -10,6 +10,8 @@ from torch import Tensor
 
 from rcp_modules.keys import key_name
 
+__all__ = ["check_batch", "check_input", "missing_keys_error"]
+
 
 def _is_tracing() -> bool:
     return (

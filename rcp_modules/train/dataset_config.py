@@ -14,10 +14,13 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from rcp_modules.data.env_meta import env_obs_name, file_obs_name, per_robot
+from rcp_modules.data.env_meta import DatasetEnv, per_robot
+from rcp_modules.data.obs_names import env_obs_name, file_obs_name
 from rcp_modules.data.robomimic import observation_names, read_dataset_env, read_meta
 from rcp_modules.envs.robosuite_env import robot_count
 from rcp_modules.keys import ANCHOR_NAME, camera_name
+
+__all__ = ["GROUP_KEYS", "ConfigError", "configure_from_dataset", "explicit_keys"]
 
 GROUP_KEYS = {"env": "env.name", "obs": "obs.name", "model": "model.preset"}
 """A config group chosen on the command line (``env=Stack``) sets this key."""
@@ -41,53 +44,39 @@ def _set(cfg: DictConfig, key: str, value) -> None:
         OmegaConf.update(cfg, key, value, merge=False)
 
 
-def configure_from_dataset(cfg: DictConfig, explicit: Collection[str] = ()) -> DictConfig:
-    """``cfg`` with its env taken from ``data.path``'s ``env_args``, or :class:`ConfigError`.
-
-    ``explicit`` are the keys the user set (:func:`explicit_keys`): those must agree with the
-    file, the others take the file's values. Observation keys (``env.proprio_keys``,
-    ``env.object_keys``, the cameras of ``obs``) must be in the file under either name;
-    ``env.object_keys`` come back by robosuite's names.
-    """
-    path = Path(cfg.data.path)
-    if not path.is_file():
-        raise FileNotFoundError(f"data.path={path} does not exist")
-    cfg = cfg.copy()
-    described = read_dataset_env(path)
+def _take_env(
+    cfg: DictConfig, described: DatasetEnv, path: Path, explicit: Collection[str]
+) -> list[str]:
+    """Set ``cfg``'s env from the file's ``env_args`` where the user set nothing; the conflicts
+    with what the user set."""
     problems = []
-    if described is not None:
-        source = f"{path} (data.attrs['env_args'])"
-        for key, value in (
-            ("env.name", described.task),
-            ("env.robot", described.robot),
-            ("env.action_space", described.action_space),
-        ):
-            current = OmegaConf.select(cfg, key)
-            if current == value:
-                continue
-            if key in explicit:
-                problems.append(f"{key}={current} contradicts {source}, which has {value}")
-            else:
-                _set(cfg, key, value)
-        robots = robot_count(described.task)
-        if "env.proprio_keys" not in explicit:
-            _set(cfg, "env.proprio_keys", per_robot(cfg.env.proprio_keys, robots))
-        if "env.horizon" not in explicit:
-            _set(cfg, "env.horizon", described.env_kwargs()["horizon"])
-        _set(cfg, "env.control_freq", described.control_freq)
-        _set(cfg, "env.controller_configs", described.controller_configs)
-        _set(cfg, "env.robosuite_kwargs", described.robosuite_kwargs)
-
-    rendered_fast = bool(read_meta(path).get("fast_render", False))  # robomimic's files: False
-    if cfg.obs.cameras and bool(cfg.obs.get("fast_render", False)) != rendered_fast:
-        if "obs.fast_render" in explicit:
-            problems.append(
-                f"obs.fast_render={cfg.obs.fast_render} contradicts {path}, whose images were "
-                f"rendered with fast_render={rendered_fast}"
-            )
+    source = f"{path} (data.attrs['env_args'])"
+    for key, value in (
+        ("env.name", described.task),
+        ("env.robot", described.robot),
+        ("env.action_space", described.action_space),
+    ):
+        current = OmegaConf.select(cfg, key)
+        if current == value:
+            continue
+        if key in explicit:
+            problems.append(f"{key}={current} contradicts {source}, which has {value}")
         else:
-            _set(cfg, "obs.fast_render", rendered_fast)
+            _set(cfg, key, value)
+    robots = robot_count(described.task)
+    if "env.proprio_keys" not in explicit:
+        _set(cfg, "env.proprio_keys", per_robot(cfg.env.proprio_keys, robots))
+    if "env.horizon" not in explicit:
+        _set(cfg, "env.horizon", described.env_kwargs()["horizon"])
+    _set(cfg, "env.control_freq", described.control_freq)
+    _set(cfg, "env.controller_configs", described.controller_configs)
+    _set(cfg, "env.robosuite_kwargs", described.robosuite_kwargs)
+    return problems
 
+
+def _missing_observations(cfg: DictConfig, path: Path) -> list[str]:
+    """The observations (and the anchor's joints) ``cfg`` asks for that the file lacks."""
+    problems = []
     stored = observation_names(path)
     wanted = [("env.proprio_keys", name) for name in cfg.env.proprio_keys]
     if cfg.obs.object_state:
@@ -110,6 +99,37 @@ def configure_from_dataset(cfg: DictConfig, explicit: Collection[str] = ()) -> D
             f"env.action_space=joint_position needs {missing} (or 'anchor') in {path} "
             "to form the anchor"
         )
+    return problems
+
+
+def configure_from_dataset(cfg: DictConfig, explicit: Collection[str] = ()) -> DictConfig:
+    """``cfg`` with its env taken from ``data.path``'s ``env_args``, or :class:`ConfigError`.
+
+    ``explicit`` are the keys the user set (:func:`explicit_keys`): those must agree with the
+    file, the others take the file's values. Observation keys (``env.proprio_keys``,
+    ``env.object_keys``, the cameras of ``obs``) must be in the file under either name;
+    ``env.object_keys`` come back by robosuite's names.
+    """
+    path = Path(cfg.data.path)
+    if not path.is_file():
+        raise FileNotFoundError(f"data.path={path} does not exist")
+    cfg = cfg.copy()
+    described = read_dataset_env(path)
+    problems = []
+    if described is not None:
+        problems += _take_env(cfg, described, path, explicit)
+
+    rendered_fast = bool(read_meta(path).get("fast_render", False))  # robomimic's files: False
+    if cfg.obs.cameras and bool(cfg.obs.get("fast_render", False)) != rendered_fast:
+        if "obs.fast_render" in explicit:
+            problems.append(
+                f"obs.fast_render={cfg.obs.fast_render} contradicts {path}, whose images were "
+                f"rendered with fast_render={rendered_fast}"
+            )
+        else:
+            _set(cfg, "obs.fast_render", rendered_fast)
+
+    problems += _missing_observations(cfg, path)
     if problems:
         raise ConfigError("the run does not fit its dataset:\n  " + "\n  ".join(problems))
     _set(cfg, "env.object_keys", [env_obs_name(name) for name in cfg.env.object_keys])

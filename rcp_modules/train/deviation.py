@@ -20,6 +20,8 @@ from rcp_modules.data.buffer import EPISODE, STEP
 from rcp_modules.keys import ACTION, ACTION_CHUNK, ACTION_IS_PAD, OBSERVATION
 from rcp_modules.policy.execution import TemporalEnsembleActor
 
+__all__ = ["PREDICTED", "Deviation", "deviation", "ensembled_actions", "predicted_chunks"]
+
 PREDICTED = "predicted_chunk"
 
 

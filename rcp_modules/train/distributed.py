@@ -15,6 +15,8 @@ from typing import Any
 import torch
 import torch.distributed as dist
 
+__all__ = ["Distributed", "init_distributed", "launched_by_torchrun", "shutdown_distributed"]
+
 
 @dataclass(frozen=True)
 class Distributed:

@@ -2,8 +2,8 @@
 
 AdamW (separate learning rate for camera backbones), cosine decay with linear warm-up,
 grad-norm clipping, validation on the held-out split, atomic checkpoints that a stopped run
-resumes from. The loss is ``RCPLoss`` (segment or cascade mode per step) for RCP and TorchRL's
-``ACTLoss`` for the ACT baseline, both behind :func:`make_loss`.
+resumes from. The loss is the policy family's (``RCPLoss`` for RCP, segment or cascade mode per
+step; TorchRL's ``ACTLoss`` for the ACT baseline), built by :func:`~rcp_modules.train.spec.make_loss`.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import math
 import time
 from collections import defaultdict
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -23,14 +23,20 @@ from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from torchrl.data import TensorDictReplayBuffer
 from tqdm import tqdm
 
-from rcp_modules.baselines.act import ACTActor, ACTConfig, ACTPolicy, ACTTrainingLoss
-from rcp_modules.keys import ACTION, OBSERVATION, observation_key
-from rcp_modules.policy.cascade import CascadeActor, RecursiveCascadePolicy
-from rcp_modules.policy.loss import RCPLoss
-from rcp_modules.policy.normalize import compute_stats
-from rcp_modules.policy.presets import RCPConfig
-from rcp_modules.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from rcp_modules.train.checkpoint import load_checkpoint, save_checkpoint
 from rcp_modules.train.distributed import Distributed
+from rcp_modules.train.spec import PolicySpec, make_loss
+
+__all__ = [
+    "PRECISIONS",
+    "LossOutputs",
+    "TrainConfig",
+    "Trainer",
+    "check_backbone",
+    "cosine_with_warmup",
+    "make_optimizer",
+    "total_loss",
+]
 
 PRECISIONS = ("fp32", "bf16")
 
@@ -85,141 +91,6 @@ class TrainConfig:
             )
 
 
-POLICIES = ("rcp", "act")
-
-
-@dataclass
-class PolicySpec:
-    """What it takes to rebuild a policy: its kind, architecture, observation shapes, action size.
-
-    ``policy`` is ``"rcp"`` (:class:`RecursiveCascadePolicy`, ``model`` an :class:`RCPConfig`)
-    or ``"act"`` (the TorchRL ACT baseline, ``model`` an :class:`~rcp_modules.baselines.act.ACTConfig`).
-    """
-
-    model: dict[str, Any]
-    action_dim: int
-    state: dict[str, int] = field(default_factory=dict)  # observation name -> size
-    cameras: dict[str, list[int]] = field(default_factory=dict)  # observation name -> [H, W]
-    policy: str = "rcp"
-
-    def __post_init__(self) -> None:
-        if self.policy not in POLICIES:
-            raise ValueError(f"unknown policy {self.policy!r}; expected one of {POLICIES}")
-        config_class = ACTConfig if self.policy == "act" else RCPConfig
-        unknown = sorted(set(self.model) - set(config_class.__dataclass_fields__))
-        if unknown:
-            raise ValueError(
-                f"{config_class.__name__} has no fields {unknown} (a checkpoint of a newer version?)"
-            )
-        # fields added since a checkpoint was written take their defaults, as when it is built
-        self.model = config_class(**self.model).to_dict()
-        if self.policy == "act" and self.cameras:
-            raise ValueError(
-                f"the ACT baseline takes low-dimensional observations only (TorchRL's ACTModel "
-                f"reads one flat vector); got cameras {sorted(self.cameras)}"
-            )
-
-    @classmethod
-    def from_data(
-        cls, model: RCPConfig | ACTConfig, data: TensorDict, state_names, camera_names
-    ) -> PolicySpec:
-        obs = data[OBSERVATION]
-        missing = [n for n in [*state_names, *camera_names] if n not in obs.keys()]
-        if missing:
-            raise ValueError(
-                f"observations {missing} are not in the dataset; it has {sorted(obs.keys())}"
-            )
-        return cls(
-            model=model.to_dict(),
-            action_dim=int(data[ACTION].shape[-1]),
-            state={n: int(obs[n].shape[-1]) for n in state_names},
-            cameras={n: [int(s) for s in obs[n].shape[-2:]] for n in camera_names},
-            policy=model.policy,
-        )
-
-    def build(self) -> RecursiveCascadePolicy | ACTPolicy:
-        state = {observation_key(n): d for n, d in self.state.items()}
-        if self.policy == "act":
-            return ACTPolicy(ACTConfig(**self.model), self.action_dim, state)
-        return RecursiveCascadePolicy(
-            RCPConfig(**self.model),
-            self.action_dim,
-            state,
-            {observation_key(n): tuple(hw) for n, hw in self.cameras.items()},
-        )
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "model": self.model,
-            "action_dim": self.action_dim,
-            "state": self.state,
-            "cameras": self.cameras,
-            "policy": self.policy,
-        }
-
-
-def make_actor(policy: RecursiveCascadePolicy | ACTPolicy) -> CascadeActor | ACTActor:
-    """The TorchRL actor writing ``"action_chunk"`` for a built policy."""
-    return ACTActor(policy) if isinstance(policy, ACTPolicy) else CascadeActor(policy)
-
-
-def make_loss(
-    policy: RecursiveCascadePolicy | ACTPolicy, config: TrainConfig
-) -> RCPLoss | ACTTrainingLoss:
-    """The behaviour-cloning loss of a policy: ``loss(batch)`` and ``loss.validate(batch)``."""
-    if isinstance(policy, ACTPolicy):
-        return ACTTrainingLoss(policy)
-    return RCPLoss(
-        policy,
-        segment_ratio=config.segment_ratio,
-        open_end_prob=config.open_end_prob,
-        level_weights=config.level_weights,
-        segments_per_sample=config.segments_per_sample,
-    )
-
-
-def load_policy(path: str | Path) -> tuple[RecursiveCascadePolicy, dict[str, Any]]:
-    """The trained policy of a checkpoint (in eval mode) and the checkpoint's payload."""
-    payload = load_checkpoint(path)
-    if not isinstance(payload.get("spec"), dict) or not isinstance(payload.get("model"), dict):
-        raise CheckpointError(f"{path}: an rcp checkpoint without a policy ('spec' and 'model')")
-    policy = PolicySpec(**payload["spec"]).build()
-    policy.load_state_dict(payload["model"])
-    return policy.eval(), payload
-
-
-def fit_normalization(policy: RecursiveCascadePolicy | ACTPolicy, train: TensorDict) -> None:
-    """Z-score statistics of the training split: per-step actions and each low-dimensional input."""
-    stats = compute_stats(train, [k for k in policy.normalizers if k != ACTION])
-    stats[ACTION] = compute_stats(train, [ACTION])[ACTION]
-    policy.set_stats(stats)
-
-
-def load_backbone_weights(policy: RecursiveCascadePolicy | ACTPolicy, path: str | Path) -> None:
-    """Load a torchvision ResNet-18 ``state_dict`` into every camera trunk (its classifier left out)."""
-    state = torch.load(path, map_location="cpu", weights_only=True)
-    cameras = getattr(getattr(policy, "observation_encoder", None), "cameras", [])
-    if not cameras:
-        raise ValueError(f"train.backbone_weights={path}, but the policy has no camera")
-    # the trunk is resnet18's children without avgpool and fc: conv1, bn1, relu, maxpool, layer1..4
-    names = ["conv1", "bn1", "relu", "maxpool", "layer1", "layer2", "layer3", "layer4"]
-    trunk = {
-        f"{names.index(key.split('.')[0])}.{key.split('.', 1)[1]}": value
-        for key, value in state.items()
-        if key.split(".")[0] in names
-    }
-    for camera in cameras:
-        try:
-            missing, unexpected = camera.backbone.load_state_dict(trunk, strict=False)
-        except RuntimeError as error:  # shapes that differ
-            raise ValueError(f"{path}: not a torchvision resnet18 state_dict ({error})") from None
-        if missing or unexpected:
-            raise ValueError(
-                f"{path}: not a torchvision resnet18 state_dict for this trunk "
-                f"(missing {missing[:4]}, unexpected {unexpected[:4]})"
-            )
-
-
 def check_backbone(spec: PolicySpec, config: TrainConfig) -> None:
     """Refuse frozen BatchNorm on random camera trunks (its statistics (0, 1) make it the
     identity) and ResNet-18 weights for another trunk."""
@@ -239,9 +110,7 @@ def check_backbone(spec: PolicySpec, config: TrainConfig) -> None:
         )
 
 
-def make_optimizer(
-    policy: RecursiveCascadePolicy | ACTPolicy, config: TrainConfig
-) -> torch.optim.AdamW:
+def make_optimizer(policy: nn.Module, config: TrainConfig) -> torch.optim.AdamW:
     """AdamW over the policy; pretrained camera trunks (``backbone_weights``) at ``backbone_lr``."""
     backbone = policy.backbone_parameters() if config.backbone_weights else []
     ids = {id(p) for p in backbone}
@@ -343,7 +212,7 @@ class Trainer:
         self.wall_s = 0.0
 
     @property
-    def acting_policy(self) -> RecursiveCascadePolicy | ACTPolicy:
+    def acting_policy(self) -> nn.Module:
         """The weights that act after training: the moving average when there is one."""
         return self.ema.module if self.ema is not None and self.step > 0 else self.policy
 

@@ -47,7 +47,7 @@ eval:
   episodes: 50
   seed_offset: null    # null: EVAL_SEED_OFFSET (1,000,000), above every demo seed
   execution: ensemble # ensemble (ACT temporal ensembling) | open_loop | receding
-  decay: null         # temporal-ensembling decay m; null: 1.6 / H (0.1 at H=16); paper (and ACT): 0.01; chosen on tuning seeds (docs/results.md)
+  decay: null         # temporal-ensembling decay m; null: 1.6 / H (0.1 at H=16); paper (and ACT): 0.01; chosen on tuning seeds (docs/results/studies/tuning.md "Execution and decay (Stack)", "Ensembling at longer chunks (Square, H=64)")
   replan_every: 8     # receding horizon: replan after this many executed steps
   workers: null       # evaluation processes; null: 2 with cameras, 1 without
   horizon: null       # steps before an evaluation episode is truncated; null: env.horizon

@@ -18,6 +18,8 @@ from rcp_modules.data.experts.stack import StackExpert
 from rcp_modules.data.experts.two_arm_handover import TwoArmHandoverExpert
 from rcp_modules.data.experts.two_arm_lift import TwoArmLiftExpert
 
+__all__ = ["EXPERTS", "ScriptedExpert", "make_expert"]
+
 EXPERTS: dict[str, type[ScriptedExpert]] = {
     "Lift": LiftExpert,
     "Stack": StackExpert,
@@ -29,6 +31,7 @@ EXPERTS: dict[str, type[ScriptedExpert]] = {
 
 
 def make_expert(env, rng: np.random.Generator) -> ScriptedExpert:
+    """The scripted expert of ``env``'s task, drawing its episode's variations from ``rng``."""
     if env.task not in EXPERTS:
         raise ValueError(
             f"no scripted expert for task {env.task!r}; experts exist for {sorted(EXPERTS)}"

@@ -8,6 +8,16 @@ from dataclasses import dataclass
 import numpy as np
 from robosuite.utils.control_utils import orientation_error
 
+__all__ = [
+    "ScriptedExpert",
+    "Waypoint",
+    "fold",
+    "joint_targets",
+    "osc_delta",
+    "square_yaw",
+    "yaw_matrix",
+]
+
 OPEN, CLOSE = -1.0, 1.0
 
 

@@ -15,6 +15,17 @@ import numpy as np
 
 from rcp_modules.data.experts.base import CLOSE, OPEN, ScriptedExpert, Waypoint, fold
 
+__all__ = [
+    "ALIGNED_XY",
+    "ALIGNED_YAW",
+    "GRASP_YAWS",
+    "PLACE_YAWS",
+    "SquareNutExpert",
+    "YawWaypoint",
+    "body_yaw",
+    "grasp_and_place_yaws",
+]
+
 GRASP_YAWS = (np.radians(-95.0), np.radians(185.0))
 """The range of gripper yaws (from its reset orientation) the wrist reaches above the nut."""
 PLACE_YAWS = (0.0, np.pi)

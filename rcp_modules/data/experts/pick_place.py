@@ -6,6 +6,8 @@ import numpy as np
 
 from rcp_modules.data.experts.base import CLOSE, OPEN, ScriptedExpert, Waypoint
 
+__all__ = ["PickPlaceCanExpert"]
+
 
 class PickPlaceCanExpert(ScriptedExpert):
     def make_plan(self) -> list[Waypoint]:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from rcp_modules.data.experts.base import CLOSE, OPEN, ScriptedExpert, Waypoint, square_yaw
 
+__all__ = ["StackExpert"]
+
 
 class StackExpert(ScriptedExpert):
     def make_plan(self) -> list[Waypoint]:

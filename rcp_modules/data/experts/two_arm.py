@@ -7,6 +7,8 @@ from robosuite.utils.control_utils import orientation_error
 
 from rcp_modules.data.experts.base import ScriptedExpert, yaw_matrix
 
+__all__ = ["ALIGNED", "TwoArmExpert"]
+
 ALIGNED = np.radians(5.0)
 """A waypoint is reached only once every gripper is this close to its target orientation."""
 

@@ -21,6 +21,16 @@ from rcp_modules.data.experts.base import CLOSE, OPEN, Waypoint, fold, yaw_matri
 from rcp_modules.data.experts.two_arm import TwoArmExpert
 from rcp_modules.data.experts.two_arm_lift import grasp_yaw
 
+__all__ = [
+    "FREE_END_CONE",
+    "GRIP_FROM_END",
+    "TILT",
+    "YAW_MARGIN",
+    "TwoArmHandoverExpert",
+    "planar",
+    "turn_into_cone",
+]
+
 FREE_END_CONE = np.radians(25.0)
 """How far from the direction towards robot 1 the handle's free end may point at the handover."""
 GRIP_FROM_END = 0.02

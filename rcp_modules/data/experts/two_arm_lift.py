@@ -12,6 +12,8 @@ import numpy as np
 from rcp_modules.data.experts.base import CLOSE, OPEN, Waypoint, fold
 from rcp_modules.data.experts.two_arm import TwoArmExpert
 
+__all__ = ["TwoArmLiftExpert", "grasp_yaw"]
+
 
 def grasp_yaw(down: np.ndarray, across: np.ndarray) -> float:
     """The yaw from the reset orientation ``down`` that closes the fingers (the grip site's x

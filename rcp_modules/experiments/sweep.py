@@ -1,7 +1,7 @@
 """Success against one hyperparameter (paper Fig. 5 in spirit): one success grid per value.
 
 A sweep runs, for each value of its parameter, the cells ``task x policies x seeds`` of a
-:class:`~rcp_modules.train.grid.Grid` whose every command carries ``key=value``; each value keeps
+:class:`~rcp_modules.experiments.grid.Grid` whose every command carries ``key=value``; each value keeps
 its own run directories and summary (``DOCS/NAME/VALUE.json``), so a sweep resumes as a grid
 does. A value whose cells train and act as the report grid's (the recipe's default, e.g.
 ``model.horizon=16``) reuses that grid's finished cells (``reuse_from``). After every cell the
@@ -19,8 +19,24 @@ from pathlib import Path
 from typing import Any
 
 from rcp_modules.benchmarking import markdown_table
-from rcp_modules.train.grid import Cell, Grid, architecture_for, run_subprocess, write_atomic
-from rcp_modules.train.grid_summary import GROUP_COLUMNS, group_cells, paired_between
+from rcp_modules.experiments.cells import Cell, run_subprocess
+from rcp_modules.experiments.grid import Grid
+from rcp_modules.experiments.grid_report import GROUP_COLUMNS, group_cells
+from rcp_modules.experiments.recipe_configs import RecipeConfigs
+from rcp_modules.experiments.statistics import paired_between
+from rcp_modules.files import write_atomic
+from rcp_modules.seeds import EVAL_SEED_OFFSET
+
+__all__ = [
+    "MIN_SEEDS",
+    "Sweep",
+    "SweepGoal",
+    "SweepRun",
+    "default_value",
+    "save_sweep_figure",
+    "sweep_goal_checks",
+    "sweep_markdown",
+]
 
 MIN_SEEDS = 2
 """Training seeds a sweep point needs before its goal is final."""
@@ -61,36 +77,16 @@ class Sweep:
         return f"{self.key}={value}"
 
 
-SWEEPS = {
-    "horizon": Sweep(
-        "model.horizon",
-        (16, 32, 64, 100),
-        ("rcp", "act"),
-        "actions per chunk H",
-        (SweepGoal("rcp", 64, "rcp", 16, margin=-0.05), SweepGoal("rcp", 64, "act", 64)),
-    ),
-    "demos": Sweep(
-        "data.n_demos",
-        (25, 50, 100, 200),
-        ("rcp", "act"),
-        "demos",
-        (SweepGoal("rcp", 50, "act", 100),),
-    ),
-    "preset": Sweep("model", ("small", "base", "large"), ("rcp",), "RCP preset"),
-    "segment_ratio": Sweep("train.segment_ratio", (0.5, 0.8, 1.0), ("rcp",), "segment ratio"),
-}
-
-
-def default_value(sweep: Sweep, task: str) -> Any | None:
+def default_value(sweep: Sweep, task: str, configs: RecipeConfigs) -> Any | None:
     """The value of ``sweep`` whose command trains exactly as the recipe's own on ``task`` (the
     architecture resolved, so ``model.horizon=16`` is the small preset's 16), if it has one."""
     policy, plain = sweep.policies[0], [f"env={task}"]
-    default = architecture_for(policy, plain)
+    default = configs.architecture_for(policy, plain)
     return next(
         (
             v
             for v in sweep.values
-            if architecture_for(policy, [*plain, sweep.override(v)]) == default
+            if configs.architecture_for(policy, [*plain, sweep.override(v)]) == default
         ),
         None,
     )
@@ -107,21 +103,23 @@ class SweepRun:
         root: Path,
         out_dir: Path,
         docs_dir: Path,
+        configs: RecipeConfigs,
         episodes: int = 50,
-        seed_offset: int = 1_000_000,
+        seed_offset: int = EVAL_SEED_OFFSET,
         overrides: Sequence[str] = (),
         threads: int | None = None,
         runner: Callable[[list[str], Path, Path, int | None], int] = run_subprocess,
         reuse_from: Grid | None = None,
     ) -> None:
         self.sweep, self.name, self.task = sweep, name, task
-        self.default = default_value(sweep, task)
+        self.default = default_value(sweep, task, configs)
         self.summary_path = Path(docs_dir) / f"{name}.json"
         self.grids = {
             value: Grid(
                 root,
                 Path(out_dir) / name / str(value),
                 Path(docs_dir) / name / f"{value}.json",
+                configs,
                 episodes=episodes,
                 seed_offset=seed_offset,
                 overrides=[sweep.override(value), *overrides],

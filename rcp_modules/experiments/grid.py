@@ -1,12 +1,12 @@
 """Success grids: tasks x policies x training seeds, each cell one run of the recipe's own command.
 
-A cell runs ``python recipes/bc_<policy>.py env=<task> seed=<seed> ...`` in its own run
+A cell runs ``python recipes/<recipe>.py env=<task> seed=<seed> ...`` (its policy family's recipe) in its own run
 directory, with its log beside it. A cell with a ``results.json`` from the same command is
 reused; one stopped during training resumes from its ``checkpoint.pt``. A changed default
 leaves the command alone, so each run's settings are compared with those the command has now:
 a cell that acted otherwise is evaluated again from its checkpoint, one trained otherwise is
 trained again (its old run directory kept beside it as ``<name>.superseded``). The summary
-(JSON, markdown, figure: :mod:`~rcp_modules.train.grid_summary`) is rewritten after every
+(JSON, markdown, figure: :mod:`~rcp_modules.experiments.grid_report`) is rewritten after every
 cell, so a crash loses no finished cell. The summary keeps every cell's record, so a grid also
 resumes from it where the run directories are gone (a fresh clone with the committed
 ``docs/results/<name>.json``); records trained or evaluated otherwise than their commands now
@@ -16,199 +16,29 @@ do stay in it apart (``"outdated"``), outside its tables and goals, until their 
 from __future__ import annotations
 
 import json
-import os
 import shlex
-import subprocess
-import sys
-import tempfile
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
-from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
-from omegaconf import DictConfig
+from omegaconf import OmegaConf
 
 from rcp_modules.benchmarking import machine
-from rcp_modules.data.collect import EVAL_SEED_OFFSET
-from rcp_modules.train.evaluation import ensemble_decay, evaluation_settings
-from rcp_modules.train.grid_summary import (
-    SEEDS,
-    TASKS,
-    goal_checks,
-    paired_differences,
+from rcp_modules.experiments.cells import Cell, cell_record, run_subprocess
+from rcp_modules.experiments.grid_report import (
     recorded_evaluation,
     save_success_figure,
     saved_records,
-    summarize,
     summary_markdown,
 )
-from rcp_modules.train.recipe import resolved_architecture, training_settings
-from rcp_modules.train.trainer import POLICIES
+from rcp_modules.experiments.recipe_configs import RecipeConfigs, changed_settings
+from rcp_modules.experiments.statistics import goal_checks, paired_differences, summarize
+from rcp_modules.files import write_atomic
+from rcp_modules.seeds import EVAL_SEED_OFFSET
+from rcp_modules.train.run_config import resolved_architecture, training_settings
 
-RECIPE_CONFIG = Path(__file__).resolve().parents[2] / "recipes" / "config" / "bc_rcp.yaml"
-RECORD_KEYS = (
-    "evaluation",
-    "training",
-    "success_rate",
-    "n_episodes",
-    "mean_episode_length",
-    "train_steps",
-    "train_wall_s",
-    "eval_wall_s",
-    "env",
-    "model",
-)
-
-
-@dataclass(frozen=True)
-class Cell:
-    """One run of the grid: a task (``env=`` config name), a policy and a training seed."""
-
-    task: str
-    policy: str
-    seed: int
-
-    @property
-    def name(self) -> str:
-        return f"{self.task}_{self.policy}_seed{self.seed}"
-
-    def command(
-        self, run_dir: Path | str, episodes: int, seed_offset: int, overrides=()
-    ) -> list[str]:
-        """The recipe's command line for this cell (without the interpreter)."""
-        return [
-            f"recipes/bc_{self.policy}.py",
-            f"env={self.task}",
-            f"seed={self.seed}",
-            f"eval.episodes={episodes}",
-            f"eval.seed_offset={seed_offset}",
-            "progress=false",
-            f"hydra.run.dir={run_dir}",
-            *overrides,
-        ]
-
-
-def cells(
-    tasks: Sequence[str] = TASKS, policies: Sequence[str] = POLICIES, seeds: Sequence[int] = SEEDS
-) -> list[Cell]:
-    """Every cell, seed-major: all tasks and policies of seed 0 first, so partial grids pair up."""
-    unknown = sorted(set(policies) - set(POLICIES))
-    if unknown:
-        raise ValueError(f"unknown policies {unknown}; expected some of {list(POLICIES)}")
-    return [Cell(t, p, s) for s in seeds for t in tasks for p in policies]
-
-
-def run_subprocess(argv: list[str], log: Path, cwd: Path, threads: int | None = None) -> int:
-    """Run ``python argv`` in ``cwd`` (torch on ``threads`` threads, if given), appending its
-    output to ``log``; the exit status."""
-    env = dict(os.environ, **({"OMP_NUM_THREADS": str(threads)} if threads else {}))
-    with open(log, "a") as f:
-        f.write(f"\n$ python {shlex.join(argv)}\n")
-        f.flush()
-        return subprocess.run(
-            [sys.executable, *argv],
-            cwd=cwd,
-            env=env,
-            stdout=f,
-            stderr=subprocess.STDOUT,
-            check=False,
-        ).returncode
-
-
-def write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
-def evaluation_for(overrides: Sequence[str] = (), policy: str = "rcp") -> dict[str, Any]:
-    """How ``recipes/bc_<policy>.py`` run with ``overrides`` acts, as the recipe records it: the
-    composed ``eval`` config (``bc_act`` keeps ``bc_rcp``'s) with the decay resolved for the
-    run's chunk length (``eval.decay=null``); ``hydra.*`` overrides are ignored."""
-    from rcp_modules.train.recipe import model_config
-
-    cfg = _recipe_config(policy, overrides)
-    settings = evaluation_settings(cfg.eval)
-    return {**settings, "decay": ensemble_decay(settings["decay"], model_config(cfg).horizon)}
-
-
-def training_for(policy: str, overrides: Sequence[str] = ()) -> dict[str, Any]:
-    """What ``recipes/bc_<policy>.py`` run with ``overrides`` trains with, as the recipe records
-    it (:func:`~rcp_modules.train.recipe.training_settings`); ``hydra.*`` overrides are ignored."""
-    return training_settings(_recipe_config(policy, overrides))
-
-
-def architecture_for(policy: str, overrides: Sequence[str] = ()) -> dict[str, Any]:
-    """:func:`training_for` with ``model`` as the architecture the recipe builds from it (the
-    preset, ``model.horizon`` and the task's defaults resolved), so ``model.horizon=16`` equals
-    the small preset's 16."""
-    settings = training_for(policy, overrides)
-    return {**settings, "model": resolved_architecture(settings)}
-
-
-def _recipe_config(policy: str, overrides: Sequence[str]) -> DictConfig:
-    """:func:`_composed` for a command line's overrides, ``hydra.*`` left out."""
-    return _composed(policy, tuple(o for o in overrides if not o.startswith("hydra.")))
-
-
-@lru_cache(maxsize=256)
-def _composed(policy: str, overrides: tuple[str, ...]) -> DictConfig:
-    """The recipe's config as hydra composes it for ``overrides`` (read-only: it is shared)."""
-    from hydra import compose, initialize_config_dir
-    from omegaconf import OmegaConf
-
-    with initialize_config_dir(str(RECIPE_CONFIG.parent), version_base=None):
-        cfg = compose(f"bc_{policy}", list(overrides))
-    OmegaConf.set_readonly(cfg, True)
-    return cfg
-
-
-def changed_settings(
-    recorded: dict[str, Any], current: dict[str, Any], prefix: str = ""
-) -> list[str]:
-    """The dotted keys whose values differ; a key one side lacks (added since, with a default
-    that keeps the old behaviour) is not compared."""
-    changed = []
-    for key in sorted(recorded.keys() & current.keys()):
-        old, new = recorded[key], current[key]
-        if isinstance(old, dict) and isinstance(new, dict):
-            changed += changed_settings(old, new, f"{prefix}{key}.")
-        elif old != new:
-            changed.append(f"{prefix}{key}")
-    return changed
-
-
-def cell_record(
-    cell: Cell, run: dict[str, str], run_dir: str, results: dict[str, Any]
-) -> dict[str, Any]:
-    """What the summary keeps of a finished cell: enough to reuse it and to pair its episodes."""
-    return {
-        "name": cell.name,
-        "task": cell.task,
-        "policy": cell.policy,
-        "seed": cell.seed,
-        "command": run["command"],
-        "machine": run["machine"],
-        "threads": run.get("threads"),
-        "run_dir": run_dir,
-        **{k: results[k] for k in RECORD_KEYS if k in results},
-        "execution": results.get("execution", "ensemble"),
-        "eval_seeds": results["episodes"]["seeds"],
-        "success": [bool(s) for s in results["episodes"]["success"]],
-        **shaped_rewards(results),
-    }
-
-
-def shaped_rewards(results: dict[str, Any]) -> dict[str, list[float]]:
-    """``{"max_reward": [...]}``, each episode's largest shaped reward, for a run evaluated with
-    ``eval.reward_shaping`` (else nothing: a sparse reward's maximum is its success)."""
-    if not recorded_evaluation(results).get("reward_shaping"):
-        return {}
-    return {"max_reward": results["episodes"]["max_reward"]}
+__all__ = ["Grid"]
 
 
 class Grid:
@@ -228,9 +58,13 @@ class Grid:
     the same evaluation seeds; so a sweep's default value (``model.horizon=16``, ...) reuses the
     report grid's cells instead of training them again.
 
-    ``targets`` (task: RCP's least mean success, e.g.
-    :data:`~rcp_modules.train.grid_summary.RCP_TARGETS`) adds the goals to the summary: each
-    target, and RCP's mean at least ACT's on the training seeds both have.
+    ``configs`` are the recipes' configs the cells' commands run with (a checkout's
+    ``recipes/config``): what a cell trains with and how it acts now is read from them.
+
+    ``targets`` (task: RCP's least mean success, e.g. ``benchmarks/success.py``'s
+    ``RCP_TARGETS``) adds the goals to the summary: each target, and RCP's mean at least ACT's
+    on the training seeds both have; a goal is complete once ``goal_seeds`` are in. ``tasks``
+    orders the goals and the figure.
     """
 
     def __init__(
@@ -238,6 +72,7 @@ class Grid:
         root: Path,
         out_dir: Path,
         summary_path: Path,
+        configs: RecipeConfigs,
         episodes: int = 50,
         seed_offset: int = EVAL_SEED_OFFSET,
         overrides: Sequence[str] = (),
@@ -247,8 +82,12 @@ class Grid:
         checkpoints_from: Path | str | None = None,
         reuse_from: Grid | None = None,
         targets: dict[str, float] | None = None,
+        goal_seeds: Sequence[int] = (),
+        tasks: Sequence[str] = (),
     ) -> None:
+        self.configs = configs
         self.threads, self.reuse_from, self.targets = threads, reuse_from, targets
+        self.goal_seeds, self.tasks = tuple(goal_seeds), tuple(tasks)
         self.checkpoints_from = Path(checkpoints_from) if checkpoints_from is not None else None
         self.root, self.out_dir, self.summary_path = Path(root), Path(out_dir), Path(summary_path)
         self.episodes, self.seed_offset = episodes, seed_offset
@@ -262,8 +101,9 @@ class Grid:
         return self.out_dir / cell.name
 
     def evaluation(self, policy: str) -> dict[str, Any]:
-        """How this grid's cells of ``policy`` act (:func:`evaluation_for` its overrides)."""
-        return evaluation_for(self.overrides, policy)
+        """How this grid's cells of ``policy`` act
+        (:meth:`~rcp_modules.experiments.recipe_configs.RecipeConfigs.evaluation_for` its overrides)."""
+        return self.configs.evaluation_for(self.overrides, policy)
 
     def source_checkpoint(self, cell: Cell) -> Path | None:
         """The trained checkpoint this cell starts from (``checkpoints_from``), if any."""
@@ -298,7 +138,7 @@ class Grid:
 
     def training(self, cell: Cell) -> dict[str, Any]:
         """What the cell's command trains with now."""
-        return training_for(cell.policy, self.argv(cell)[1:])
+        return self.configs.training_for(cell.policy, self.argv(cell)[1:])
 
     def changed_training(self, cell: Cell, record: dict[str, Any] | None) -> list[str]:
         """The settings ``record``'s run (with no record: the run in the cell's run directory,
@@ -311,8 +151,6 @@ class Grid:
         run_dir = self.root / self.run_dir(cell)
         config = run_dir / ".hydra" / "config.yaml"
         if config.is_file() and (record is None or (run_dir / "results.json").is_file()):
-            from omegaconf import OmegaConf
-
             trained = training_settings(OmegaConf.load(config))
         elif record is not None and record.get("training") is not None:
             trained = record["training"]
@@ -343,7 +181,9 @@ class Grid:
         same_seeds = (other.episodes, other.seed_offset) == (self.episodes, self.seed_offset)
         if not same_seeds or other.evaluation(cell.policy) != self.evaluation(cell.policy):
             return None
-        mine, theirs = (architecture_for(cell.policy, g.argv(cell)[1:]) for g in (self, other))
+        mine, theirs = (
+            g.configs.architecture_for(cell.policy, g.argv(cell)[1:]) for g in (self, other)
+        )
         if mine != theirs:  # every key, not only the shared ones
             return None
         return other.finished(cell)
@@ -355,8 +195,6 @@ class Grid:
         results = json.loads((run_dir / "results.json").read_text())
         config = run_dir / ".hydra" / "config.yaml"
         if "training" not in results and config.is_file():  # a run from before the field
-            from omegaconf import OmegaConf
-
             results["training"] = training_settings(OmegaConf.load(config))
         return cell_record(cell, run, str(self.run_dir(cell)), results)
 
@@ -477,10 +315,14 @@ class Grid:
             "overrides": self.overrides,
             "groups": summarize(records),
             "paired": paired_differences(records),
-            **({"goals": goal_checks(records, self.targets)} if self.targets is not None else {}),
+            **({"goals": self.goals(records)} if self.targets is not None else {}),
             "cells": records,
             "outdated": outdated,
         }
+
+    def goals(self, records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+        """:func:`~rcp_modules.experiments.statistics.goal_checks` of ``records`` on ``targets``."""
+        return goal_checks(records, self.targets, self.goal_seeds, self.tasks)
 
     def take_saved(self) -> None:
         """Take the records another grid process wrote to the summary file since, for the cells
@@ -497,5 +339,5 @@ class Grid:
         summary = self.summary()
         write_atomic(self.summary_path, json.dumps(summary, indent=2) + "\n")
         write_atomic(self.summary_path.with_suffix(".md"), summary_markdown(summary))
-        save_success_figure(summary, self.summary_path.with_suffix(".png"))
+        save_success_figure(summary, self.summary_path.with_suffix(".png"), self.tasks)
         return summary
