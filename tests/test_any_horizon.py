@@ -232,7 +232,7 @@ def test_any_horizon_executes(horizon):
         assert executor(td.clone())[ACTION].shape == (2, ACTION_DIM)
 
 
-@pytest.mark.parametrize("depth", [4, 2])
+@pytest.mark.parametrize("depth", [pytest.param(4, marks=pytest.mark.slow), 2])  # 4: 25 s
 def test_onnx_export_of_horizon_100_matches_pytorch(depth, tmp_path):
     policy = tiny_policy(depth=None, horizon=100).eval()
     runtime = OnnxPolicy(export_onnx(policy, tmp_path / "h100.onnx", depth))

@@ -46,6 +46,7 @@ def test_two_ranks_stay_identical_and_match_one_process(tmp_path):
     assert payload["step"] == 4 and len(payload["torch_rng_ranks"]) == 2
 
 
+@pytest.mark.slow  # 2 x 27 s; test_two_ranks_stay_identical_and_match_one_process stays fast
 @pytest.mark.parametrize("recipe", ["bc_rcp", "bc_act"])
 def test_torchrun_recipe_trains_on_two_ranks_and_gathers_the_evaluation(tmp_path, recipe):
     command = recipe_command(

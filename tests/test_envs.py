@@ -122,6 +122,7 @@ def test_simulation_instability_ends_the_episode_as_a_failure(caplog, tmp_path, 
     env.close()
 
 
+@pytest.mark.slow  # 19 s: two worker processes
 def test_parallel_env_two_workers():
     env = ParallelEnv(2, partial(RobosuiteEnv, "Lift", horizon=50))
     try:

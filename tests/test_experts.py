@@ -17,7 +17,21 @@ from rcp_modules.keys import ACTION
 
 
 @pytest.mark.parametrize(
-    "task", ["Lift", "Stack", "PickPlaceCan", "NutAssemblySquare", "TwoArmLift", "TwoArmHandover"]
+    "task",
+    [
+        "Lift",
+        # the other tasks' experts and replays take 14-60 s each: `pytest -m slow` (CI runs it)
+        *(
+            pytest.param(task, marks=pytest.mark.slow)
+            for task in (
+                "Stack",
+                "PickPlaceCan",
+                "NutAssemblySquare",
+                "TwoArmLift",
+                "TwoArmHandover",
+            )
+        ),
+    ],
 )
 def test_expert_succeeds_and_its_demos_replay(task):
     env = make_env(CollectConfig(env=task, n=1))

@@ -22,6 +22,8 @@ from rcp_modules.train.run_config import training_settings
 from tests.helpers import RECIPE_CONFIGS
 from tests.test_recipe import ROOT, SHORT_RUN, TINY
 
+REPORT_SEEDS = (0, 1, 2)
+
 
 def record(task, policy, seed, success, first=1_000_000, train_s=10.0):
     return {
@@ -406,6 +408,7 @@ def test_a_grid_of_evaluation_overrides_starts_from_another_grids_checkpoints(tm
         receding.run(cells(["Lift"], ["act"], [0]), log=lambda _: None)
 
 
+@pytest.mark.slow  # 74 s: real recipe cells through benchmarks/success.py
 def test_the_grid_command_runs_a_real_cell_and_reuses_it(tmp_path):
     command = [
         sys.executable,
@@ -491,7 +494,10 @@ def test_goals_compare_rcp_with_its_targets_and_with_act_on_shared_seeds():
         record("Stack", "act", 0, [True] * 50),
         record("Lift", "rcp", 0, [True] * 50),
     ]
-    checks = {(g["task"], g["goal"]): g for g in goal_checks(records, {"Stack": 0.98, "Lift": 1.0})}
+    checks = {
+        (g["task"], g["goal"]): g
+        for g in goal_checks(records, {"Stack": 0.98, "Lift": 1.0}, REPORT_SEEDS)
+    }
     stack = checks["Stack", "RCP >= 98%"]
     assert stack["seeds"] == [0, 1] and stack["measured"] == pytest.approx(0.97)
     assert not stack["holds"] and not stack["complete"]
@@ -500,7 +506,7 @@ def test_goals_compare_rcp_with_its_targets_and_with_act_on_shared_seeds():
     lift = checks["Lift", "RCP >= 100%"]
     assert lift["holds"] and ("Lift", "RCP >= ACT") not in checks
     full = [record("Lift", p, s, [True] * 50) for p in ("rcp", "act") for s in (0, 1, 2)]
-    assert all(g["holds"] and g["complete"] for g in goal_checks(full, {"Lift": 1.0}))
+    assert all(g["holds"] and g["complete"] for g in goal_checks(full, {"Lift": 1.0}, REPORT_SEEDS))
 
     grid = summary_markdown(
         {

@@ -155,7 +155,7 @@ def test_resnet18_weights_for_the_conv_trunk_are_refused(tmp_path):
         )
 
 
-@pytest.mark.parametrize("trunk", ["resnet18", "conv"])
+@pytest.mark.parametrize("trunk", [pytest.param("resnet18", marks=pytest.mark.slow), "conv"])
 def test_the_exported_graph_does_the_centre_crop(tmp_path, trunk):
     policy = camera_spec(image_crop=28, camera_trunk=trunk).build().eval()
     observations = random_observations(policy, 3)

@@ -156,6 +156,7 @@ def smooth_trajectories(n: int = 8, horizon: int = 16) -> TensorDict:
     )
 
 
+@pytest.mark.slow  # 15-145 s by the machine: 500 steps of the small preset
 def test_small_preset_overfits_smooth_trajectories():
     """The small preset drives the L1 (z-scored) below 0.05 on 8 trajectories.
 

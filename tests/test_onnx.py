@@ -57,8 +57,19 @@ def camera_policy(demos):
     return trained_like(demos, 3, [CAMERA])
 
 
-@pytest.mark.parametrize("kind", ["state", "camera"])
-@pytest.mark.parametrize("depth", [1, 2, 3])
+@pytest.mark.parametrize(
+    ("kind", "depth"),
+    [
+        ("state", 2),
+        ("camera", 2),
+        # the other depths export the same modules unrolled otherwise, 15-35 s each
+        *(
+            pytest.param(kind, depth, marks=pytest.mark.slow)
+            for kind in ("state", "camera")
+            for depth in (1, 3)
+        ),
+    ],
+)
 def test_onnxruntime_matches_eager(kind, depth, state_policy, camera_policy, demos, tmp_path):
     policy = state_policy if kind == "state" else camera_policy
     path = export_onnx(policy, tmp_path / "model.onnx", depth)
@@ -120,7 +131,9 @@ def test_export_rejects_a_depth_the_model_cannot_produce(tmp_path):
     assert not (tmp_path / "bad.onnx").exists()
 
 
-@pytest.mark.parametrize("residual_dims", [None, [0, 1, 2, 4, 5, 6]])
+@pytest.mark.parametrize(
+    "residual_dims", [None, pytest.param([0, 1, 2, 4, 5, 6], marks=pytest.mark.slow)]
+)
 def test_start_residual_cascade_matches_eager(tmp_path, residual_dims):
     policy = tiny_policy(start_residual=True, residual_dims=residual_dims).eval()
     runtime = OnnxPolicy(export_onnx(policy, tmp_path / "residual.onnx", 2))
@@ -182,7 +195,9 @@ def test_onnx_actor_rejects_missing_or_foreign_files(tmp_path):
         OnnxPolicy(tmp_path / "junk.onnx")
 
 
-@pytest.mark.parametrize("execution", ["ensemble", "open_loop"])
+@pytest.mark.parametrize(
+    "execution", ["ensemble", pytest.param("open_loop", marks=pytest.mark.slow)]
+)
 def test_onnx_actor_drives_the_env_like_the_torch_actor(execution, tmp_path):
     """Same seed, same execution: the onnxruntime rollout takes the PyTorch rollout's actions."""
     from torchrl.envs import InitTracker, TransformedEnv
@@ -245,6 +260,7 @@ def test_cli_verifies_a_checkpoint_and_writes_the_record(checkpoint, demos, tmp_
     assert "parity: max abs err" in printed and "onnxruntime" in printed
 
 
+@pytest.mark.slow  # 21 s
 def test_cli_null_parent_latents_exports_and_verifies_that_cascade(checkpoint, demos, tmp_path):
     out = tmp_path / "null.onnx"
     args = ["--checkpoint", str(checkpoint), "--verify", "--data", str(demos), "--out", str(out)]
@@ -254,6 +270,7 @@ def test_cli_null_parent_latents_exports_and_verifies_that_cascade(checkpoint, d
     assert OnnxPolicy(out).metadata["parent_latents"] is False
 
 
+@pytest.mark.slow  # 31 s: two exports through the CLI
 def test_cli_quantize_int8_writes_both_models(checkpoint, demos, tmp_path, capsys):
     out = tmp_path / "policy.onnx"
     args = ["--checkpoint", str(checkpoint), "--verify", "--data", str(demos), "--out", str(out)]

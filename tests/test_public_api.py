@@ -95,3 +95,19 @@ def test_the_size_check_finds_long_modules_and_functions(tmp_path):
     assert size_exceptions(table + "\n## Next\n| `rcp_modules/many.py` | 401 |\n") == {
         "rcp_modules/long.py:A.f"
     }
+
+
+def test_config_resolution_loads_no_simulator():
+    """``rcp_modules.train.run_config`` (and so ``benchmarks/latency.py`` and ``export/``'s
+    config path) imports neither robosuite nor this project's env package."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, rcp_modules.train.run_config; "
+        "print(sorted(m for m in sys.modules if m.split('.')[0] == 'robosuite' "
+        "or m.startswith('rcp_modules.envs')))"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == "[]"

@@ -89,6 +89,7 @@ def test_int8_export_records_and_runs(policy, tmp_path):
     assert ((chunk - expected).abs() / std).max() <= INT8_BOUND
 
 
+@pytest.mark.slow  # 16 s
 def test_quantized_tolerance_and_unknown_quantization(policy, tmp_path):
     observations = {"random": random_observations(policy, 8)}
     with pytest.raises(ValueError, match=r"policy_int8.onnx: onnxruntime differs from PyTorch"):
@@ -123,6 +124,7 @@ def test_chunk_differences_separate_joints_from_the_gripper_and_count_sign_flips
         chunk_differences(reference, other[:1])
 
 
+@pytest.mark.slow  # 19 s
 def test_per_channel_quantization_is_named_in_its_file_record_and_graph(policy, tmp_path):
     observations = {"random": random_observations(policy, 8, torch.Generator().manual_seed(2))}
     record = export_and_check(

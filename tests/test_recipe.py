@@ -116,6 +116,7 @@ def test_tiny_end_to_end_run_writes_all_outputs(tmp_path):
     assert steps[0] == 2 and steps[-1] == 8  # the stopped run's rows are kept
 
 
+@pytest.mark.slow  # 57 s: a run and an export
 def test_segment_mode_only_acts_and_exports_with_null_parent_latents(tmp_path):
     """``train.segment_ratio=1.0 eval.parent_latents=false``: the exported graph's cascade gives
     every level the null latent, its parity holds, and the record says how the run acted; ACT
@@ -144,6 +145,7 @@ def test_segment_mode_only_acts_and_exports_with_null_parent_latents(tmp_path):
     assert not (tmp_path / "act" / "checkpoint.pt").exists()
 
 
+@pytest.mark.slow  # 49 s: a run with an int8 export
 def test_onnx_int8_evaluation(tmp_path):
     """eval.quantize=int8: the run writes both graphs and acts with the int8 one."""
     run_dir = tmp_path / "run"
@@ -451,6 +453,7 @@ def test_a_dying_evaluation_worker_fails_the_run_with_a_clear_message():
     assert "eval.workers=1" in str(outcome["error"])
 
 
+@pytest.mark.slow  # 53 s: three runs
 def test_a_run_killed_mid_training_resumes_to_the_same_final_step(tmp_path):
     import time
 
@@ -642,6 +645,7 @@ def test_the_camera_trunk_and_tokens_come_from_the_obs_group():
     assert camera_settings(state.obs) == {}
 
 
+@pytest.mark.slow  # 2 x 21 s
 @pytest.mark.parametrize("recipe", ["bc_rcp", "bc_act"])
 def test_two_arm_lift_trains_and_evaluates_with_both_recipes(tmp_path, recipe):
     run_dir = tmp_path / "run"

@@ -150,6 +150,7 @@ def test_a_state_of_another_scene_fails_and_writes_nothing(demos, tmp_path, keep
     assert sorted(p.name for p in tmp_path.iterdir()) == ["lift.hdf5"]
 
 
+@pytest.mark.slow  # 17 s: two rendering processes
 def test_two_workers_render_as_one(demos, rendered, tmp_path):
     path, _ = demos
     out = tmp_path / "image.hdf5"
