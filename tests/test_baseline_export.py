@@ -10,13 +10,9 @@ from torchrl.modules import DiffusionActor
 from torchrl.modules.models import ACTModel
 
 from rcp_modules.baselines.act import ACTPolicy, act_preset
+from rcp_modules.baselines.diffusion_schedule import ddim_timesteps
 from rcp_modules.deploy.act_export import ACTChunk, export_act
-from rcp_modules.deploy.diffusion_export import (
-    DenoisingChain,
-    chain_inputs,
-    ddim_timesteps,
-    export_diffusion,
-)
+from rcp_modules.deploy.diffusion_export import DenoisingChain, chain_inputs, export_diffusion
 from rcp_modules.deploy.flat_observation import FlatObservation, FromObservation
 from rcp_modules.deploy.onnx_export import export_graph, random_observations
 from rcp_modules.deploy.onnx_policy import OnnxPolicy, session_options

@@ -585,6 +585,7 @@ def test_rows_that_solve_nothing_pair_their_episodes_shaped_rewards(tmp_path):
     assert done.returncode == 2 and "eval.reward_shaping=true" in done.stderr
 
 
+@pytest.mark.slow  # 16 s: benchmarks/paired.py twice; its pairing runs by default above
 def test_paired_script_pairs_one_policy_with_another_and_refuses_grids_that_share_nothing(
     tmp_path,
 ):

@@ -2,7 +2,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from rcp_modules.policy.normalize import MIN_STD, Stats, ZScore, compute_stats, set_stats
+from rcp_modules.policy.normalize import MIN_STD, MinMax, Stats, ZScore, compute_stats, set_stats
 
 
 def test_stats_over_leading_dims_and_clipped():
@@ -35,3 +35,17 @@ def test_bad_statistics():
         ZScore(3).set_stats(Stats(torch.zeros(2), torch.ones(2)))
     with pytest.raises(ValueError, match=r"missing statistics for \['b'\]"):
         set_stats({"a": ZScore(1), "b": ZScore(1)}, {"a": Stats(torch.zeros(1), torch.ones(1))})
+
+
+def test_min_max_maps_the_training_range_to_minus_one_one_and_back():
+    data = torch.tensor([[0.0, 5.0, 2.0], [4.0, 7.0, 2.0], [2.0, 6.0, 2.0]])  # last: constant
+    stats = Stats.of(data)
+    assert stats.low.tolist() == [0.0, 5.0, 2.0] and stats.high.tolist() == [4.0, 7.0, 2.0]
+    norm = MinMax(3)
+    norm.set_stats(stats)
+    out = norm(data)
+    torch.testing.assert_close(out[:, :2], torch.tensor([[-1.0, -1.0], [1.0, 1.0], [0.0, 0.0]]))
+    assert (out[:, 2] == -1).all()  # a constant entry is shifted to -1, not scaled up
+    torch.testing.assert_close(norm.inverse(out), data)
+    with pytest.raises(ValueError, match="needs statistics with a range"):
+        MinMax(3).set_stats(Stats(torch.zeros(3), torch.ones(3)))

@@ -61,12 +61,17 @@ def camera_policy(demos):
     ("kind", "depth"),
     [
         ("state", 2),
-        ("camera", 2),
-        # the other depths export the same modules unrolled otherwise, 15-35 s each
+        # the other depths export the same modules unrolled otherwise, 15-35 s each; cameras
+        # export by default in test_images.py (centre crop, keypoint tokens)
         *(
             pytest.param(kind, depth, marks=pytest.mark.slow)
-            for kind in ("state", "camera")
-            for depth in (1, 3)
+            for kind, depth in [
+                ("state", 1),
+                ("state", 3),
+                ("camera", 1),
+                ("camera", 2),
+                ("camera", 3),
+            ]
         ),
     ],
 )

@@ -51,7 +51,9 @@ def recipe_command(
     return [sys.executable, script, *common, *model, *overrides]
 
 
-def test_tiny_end_to_end_run_writes_all_outputs(tmp_path):
+def tiny_run(tmp_path: Path) -> tuple[list[str], Path, dict]:
+    """A 6-step Lift run on 3 demos, evaluated on 2 episodes in 2 worker processes, its outputs
+    checked: its command, run directory and results."""
     run_dir = tmp_path / "run"
     command = recipe_command(
         tmp_path,
@@ -84,7 +86,16 @@ def test_tiny_end_to_end_run_writes_all_outputs(tmp_path):
     payload = load_checkpoint(run_dir / "checkpoint.pt")
     assert payload["step"] == 6 and payload["config"]["env"]["name"] == "Lift"
     assert "rcp_version" in payload and "action_normalizer.mean" in payload["model"]
+    return command, run_dir, results
 
+
+def test_tiny_end_to_end_run_writes_all_outputs(tmp_path):
+    tiny_run(tmp_path)
+
+
+@pytest.mark.slow  # 100 s: a run, then its resumed run evaluated on onnxruntime in 2 workers
+def test_a_resumed_run_continues_in_a_new_directory_and_acts_on_onnxruntime(tmp_path):
+    command, run_dir, results = tiny_run(tmp_path)
     # resume=PATH continues the run (here to a later final step) into a new run directory.
     resumed_dir = tmp_path / "resumed"
     resume = [a for a in command if not a.startswith(("train.steps=", "hydra.run.dir="))]

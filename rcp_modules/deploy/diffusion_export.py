@@ -24,28 +24,17 @@ import torch
 from torch import Tensor, nn
 from torchrl.modules import DiffusionActor
 
+from rcp_modules.baselines.diffusion_schedule import SAMPLERS, ddim_timesteps
 from rcp_modules.deploy.onnx_export import export_graph
 
 __all__ = [
-    "SAMPLERS",
     "DenoisingChain",
     "chain_inputs",
     "chain_metadata",
-    "ddim_timesteps",
     "export_diffusion",
 ]
 
-SAMPLERS = ("ddpm", "ddim")
 OBSERVATION_INPUT, NOISE_INPUT, ACTION_OUTPUT = "observation", "noise", "action"
-
-
-def ddim_timesteps(num_steps: int, steps: int) -> list[int]:
-    """``steps`` timesteps of a ``num_steps`` schedule, evenly spaced from 0, last first
-    (diffusers' "leading" spacing: 90, 80, ..., 0 for 10 of 100)."""
-    if not 1 <= steps <= num_steps:
-        raise ValueError(f"steps must be in [1, num_steps={num_steps}], got {steps}")
-    stride = num_steps // steps
-    return [i * stride for i in reversed(range(steps))]
 
 
 class DenoisingChain(nn.Module):

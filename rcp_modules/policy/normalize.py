@@ -1,7 +1,9 @@
-"""Z-score normalisation with its statistics stored as buffers, applied at the policy boundary.
+"""Normalisation with its statistics stored as buffers, applied at the policy boundary: z-scores
+(RCP, ACT) and min-max to ``[-1, 1]`` (Diffusion Policy, whose samples are clipped there).
 
 Statistics come from the training split only; the standard deviation is clipped at ``min_std``
-(1e-3) so constant dimensions (a fixed joint, an unused gripper) do not blow up.
+(1e-3) so constant dimensions (a fixed joint, an unused gripper) do not blow up, and a range
+below ``MIN_RANGE`` is taken as 2 (the dimension is shifted, not scaled).
 """
 
 from __future__ import annotations
@@ -14,17 +16,20 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torch import Tensor, nn
 
-__all__ = ["MIN_STD", "Stats", "ZScore", "compute_stats", "set_stats"]
+__all__ = ["MIN_RANGE", "MIN_STD", "MinMax", "Stats", "ZScore", "compute_stats", "set_stats"]
 
 MIN_STD = 1e-3
+MIN_RANGE = 1e-4
 
 
 @dataclass(frozen=True)
 class Stats:
-    """Per-dimension mean and standard deviation of one entry."""
+    """Per-dimension mean and standard deviation of one entry, and its range where computed."""
 
     mean: Tensor
     std: Tensor
+    low: Tensor | None = None
+    high: Tensor | None = None
 
     @classmethod
     def of(cls, data: Tensor, min_std: float = MIN_STD) -> Stats:
@@ -39,7 +44,12 @@ class Stats:
             if flat.shape[0] > 1
             else torch.zeros(flat.shape[1], dtype=flat.dtype)
         )
-        return cls(mean=flat.mean(0).float(), std=std.clamp_min(min_std).float())
+        return cls(
+            mean=flat.mean(0).float(),
+            std=std.clamp_min(min_std).float(),
+            low=flat.min(0).values.float(),
+            high=flat.max(0).values.float(),
+        )
 
 
 def compute_stats(
@@ -79,7 +89,41 @@ class ZScore(nn.Module):
         return f"dim={self.dim}"
 
 
-def set_stats(normalizers: Mapping[NestedKey, ZScore], stats: Mapping[NestedKey, Stats]) -> None:
+class MinMax(nn.Module):
+    """The training range ``[low, high]`` mapped to ``[-1, 1]``, with ``low`` and ``span`` as
+    buffers; identity until stats are set."""
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.dim = dim
+        self.register_buffer("low", -torch.ones(dim))
+        self.register_buffer("span", 2 * torch.ones(dim))
+
+    def set_stats(self, stats: Stats) -> None:
+        if stats.low is None or stats.high is None:
+            raise ValueError("min-max normalisation needs statistics with a range (Stats.of)")
+        if stats.low.shape != (self.dim,) or stats.high.shape != (self.dim,):
+            raise ValueError(
+                f"statistics must have shape [{self.dim}], got low {list(stats.low.shape)} "
+                f"and high {list(stats.high.shape)}"
+            )
+        span = stats.high - stats.low
+        self.low.copy_(stats.low)
+        self.span.copy_(torch.where(span < MIN_RANGE, torch.full_like(span, 2.0), span))
+
+    def forward(self, x: Tensor) -> Tensor:
+        return (x - self.low) / self.span * 2 - 1
+
+    def inverse(self, x: Tensor) -> Tensor:
+        return (x + 1) / 2 * self.span + self.low
+
+    def extra_repr(self) -> str:
+        return f"dim={self.dim}"
+
+
+def set_stats(
+    normalizers: Mapping[NestedKey, ZScore | MinMax], stats: Mapping[NestedKey, Stats]
+) -> None:
     """Load ``stats`` into the matching normalisers; every normaliser must get its statistics."""
     missing = [k for k in normalizers if k not in stats]
     if missing:

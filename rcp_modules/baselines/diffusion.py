@@ -1,0 +1,316 @@
+"""Diffusion Policy (Chi et al. 2023) behind the same keys as RCP and ACT: a conditional 1-D U-Net
+denoises a chunk of ``horizon`` actions, conditioned (FiLM) on the observations of the last
+``n_obs_steps`` steps; the chunk starts at the oldest of them, and the policy executes the
+``n_action_steps`` actions from the current step on (16 predicted, 8 executed, 2 observed).
+
+Actions and observations are min-max normalised to ``[-1, 1]`` with the training split's range,
+as Diffusion Policy does, so that clipping the predicted sample keeps it in the data's range.
+Training is DDPM's epsilon objective over ``train_timesteps`` (100) steps of the squared-cosine
+schedule; acting runs DDPM over every step or deterministic DDIM over ``inference_steps`` of
+them, from the same weights (:mod:`~rcp_modules.baselines.diffusion_schedule`). The moving
+average of the weights that the original uses is the trainer's ``train.ema_decay``.
+
+Each observation key holds its ``n_obs_steps`` steps concatenated, oldest first: ``[..., n * F]``.
+TorchRL's ``DiffusionActor`` and ``DiffusionBCLoss`` take a flat action and a linear schedule
+with DDPM only; this module replaces them behind the same keys.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+from typing import Any, ClassVar
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
+from torch import Tensor, nn
+
+from rcp_modules.baselines.diffusion_schedule import (
+    BETA_SCHEDULES,
+    SAMPLERS,
+    NoiseSchedule,
+    schedule_betas,
+)
+from rcp_modules.baselines.diffusion_unet import ConditionalUnet1D
+from rcp_modules.keys import ACTION, ACTION_CHUNK, ACTION_IS_PAD
+from rcp_modules.policy.cascade import ChunkActor
+from rcp_modules.policy.family import PolicyFamily
+from rcp_modules.policy.loss import masked_l1
+from rcp_modules.policy.normalize import MinMax, Stats, set_stats
+from rcp_modules.policy.presets import check_fields, from_preset
+from rcp_modules.policy.validation import check_batch, check_input
+
+__all__ = [
+    "DIFFUSION_PRESETS",
+    "DP",
+    "DiffusionChunkActor",
+    "DiffusionConfig",
+    "DiffusionLoss",
+    "DiffusionPolicy",
+    "diffusion_preset",
+]
+
+
+@dataclass(frozen=True)
+class DiffusionConfig:
+    """Architecture, noise schedule and sampler of Diffusion Policy (Chi et al.'s defaults)."""
+
+    policy: ClassVar[str] = "dp"
+
+    horizon: int = 16  # actions per denoised chunk, from the oldest observed step
+    n_obs_steps: int = 2
+    n_action_steps: int = 8  # executed per chunk, from the current step
+    down_dims: tuple[int, ...] = (256, 512, 1024)
+    step_embed_dim: int = 256
+    kernel: int = 5
+    groups: int = 8
+    train_timesteps: int = 100
+    beta_schedule: str = "squaredcos_cap_v2"
+    clip_sample: float | None = 1.0
+    sampler: str = "ddpm"  # ddpm: every train timestep; ddim: inference_steps of them
+    inference_steps: int | None = None  # None: train_timesteps
+    validation_steps: int = 10  # DDIM steps of the validation chunk (the held-out L1)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "down_dims", tuple(self.down_dims))
+        downsampling = 2 ** (len(self.down_dims) - 1)
+        check_fields(
+            self,
+            {
+                "n_obs_steps": (self.n_obs_steps >= 1, ">= 1"),
+                "horizon": (
+                    self.horizon >= self.n_obs_steps and self.horizon % downsampling == 0,
+                    f">= n_obs_steps and a multiple of {downsampling} (2 ** (levels - 1))",
+                ),
+                "n_action_steps": (
+                    1 <= self.n_action_steps <= self.horizon - self.n_obs_steps + 1,
+                    "in [1, horizon - n_obs_steps + 1]",
+                ),
+                "down_dims": (
+                    len(self.down_dims) >= 1 and all(d % self.groups == 0 for d in self.down_dims),
+                    f"one or more widths, each a multiple of groups={self.groups}",
+                ),
+                "step_embed_dim": (
+                    self.step_embed_dim >= 2 and self.step_embed_dim % 2 == 0,
+                    "even",
+                ),
+                "kernel": (self.kernel >= 1 and self.kernel % 2 == 1, "odd"),
+                "train_timesteps": (self.train_timesteps >= 1, ">= 1"),
+                "beta_schedule": (self.beta_schedule in BETA_SCHEDULES, f"one of {BETA_SCHEDULES}"),
+                "sampler": (self.sampler in SAMPLERS, f"one of {SAMPLERS}"),
+                "inference_steps": (
+                    self.inference_steps is None
+                    or 1 <= self.inference_steps <= self.train_timesteps,
+                    "null or in [1, train_timesteps]",
+                ),
+                "validation_steps": (
+                    1 <= self.validation_steps <= self.train_timesteps,
+                    "in [1, train_timesteps]",
+                ),
+            },
+        )
+        if self.sampler == "ddpm" and self.inference_steps not in (None, self.train_timesteps):
+            raise ValueError(
+                f"DiffusionConfig: DDPM runs every one of the {self.train_timesteps} timesteps; "
+                f"inference_steps={self.inference_steps} needs sampler='ddim'"
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+DIFFUSION_PRESETS: dict[str, dict[str, Any]] = {
+    "small": {"down_dims": (64, 128, 256), "step_embed_dim": 64},  # for the grid on a CPU
+    "paper": {},  # Chi et al.'s state-based U-Net
+}
+
+
+def diffusion_preset(name: str, **overrides: Any) -> DiffusionConfig:
+    """The named preset with any field overridden, e.g. ``diffusion_preset("small", sampler="ddim")``."""
+    return from_preset(DiffusionConfig, DIFFUSION_PRESETS, name, overrides, "Diffusion preset")
+
+
+class DiffusionPolicy(nn.Module):
+    """Raw low-dimensional observations (``n_obs_steps`` steps each) in, the raw
+    ``n_action_steps`` actions from the current step out, ``[..., n_action_steps, A]``."""
+
+    def __init__(
+        self, config: DiffusionConfig, action_dim: int, state_shapes: Mapping[NestedKey, int]
+    ) -> None:
+        super().__init__()
+        if not state_shapes:
+            raise ValueError("DiffusionPolicy needs at least one low-dimensional observation")
+        self.config, self.action_dim = config, action_dim
+        self.state_shapes = dict(state_shapes)
+        self.state_normalizers = nn.ModuleList(MinMax(d) for d in self.state_shapes.values())
+        self.action_normalizer = MinMax(action_dim)
+        self.unet = ConditionalUnet1D(
+            action_dim,
+            sum(self.state_shapes.values()),
+            config.down_dims,
+            config.step_embed_dim,
+            config.kernel,
+            config.groups,
+        )
+        self.schedule = NoiseSchedule(
+            schedule_betas(config.train_timesteps, config.beta_schedule), config.clip_sample
+        )
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        return list(self.state_shapes)
+
+    @property
+    def horizon(self) -> int:
+        """The actions each call executes (``n_action_steps``), what the executors step through."""
+        return self.config.n_action_steps
+
+    def input_shapes(self) -> dict[NestedKey, tuple[tuple[int, ...], torch.dtype]]:
+        return {key: ((dim,), torch.float32) for key, dim in self.state_shapes.items()}
+
+    @property
+    def normalizers(self) -> dict[NestedKey, MinMax]:
+        """Every min-max module, by the key whose statistics it needs (``"action"`` for actions)."""
+        return {
+            ACTION: self.action_normalizer,
+            **dict(zip(self.state_shapes, self.state_normalizers, strict=True)),
+        }
+
+    def set_stats(self, stats: Mapping[NestedKey, Stats]) -> None:
+        set_stats(self.normalizers, stats)
+
+    def backbone_parameters(self) -> list[nn.Parameter]:
+        """Parameters trained at the backbone learning rate: none (no camera encoder)."""
+        return []
+
+    def condition(self, *inputs: Tensor) -> tuple[Tensor, torch.Size]:
+        """Check raw inputs (ordered as ``in_keys``); the normalised observation features
+        ``[B, G]`` and the leading batch shape (flattened into ``B``)."""
+        if len(inputs) != len(self.in_keys):
+            raise ValueError(
+                f"expected {len(self.in_keys)} inputs {self.in_keys}, got {len(inputs)}"
+            )
+        for key, x in zip(self.in_keys, inputs, strict=True):
+            check_input(key, x, [self.state_shapes[key]])
+        check_batch(self.in_keys, [x.shape[:-1] for x in inputs])
+        parts = [
+            norm(x.reshape(-1, x.shape[-1]))
+            for norm, x in zip(self.state_normalizers, inputs, strict=True)
+        ]
+        return torch.cat(parts, dim=-1), inputs[0].shape[:-1]
+
+    def sample(
+        self,
+        cond: Tensor,
+        noise: Tensor,
+        sampler: str | None = None,
+        steps: int | None = None,
+        generator: torch.Generator | None = None,
+    ) -> Tensor:
+        """The denoised normalised chunk ``[B, horizon, A]`` from the initial latent ``noise``;
+        DDPM draws each step's noise from ``generator`` (default: torch's)."""
+        sampler = sampler or self.config.sampler
+        timesteps = self.schedule.timesteps(sampler, steps or self.config.inference_steps)
+        x = noise
+        for i, t in enumerate(timesteps):
+            step = torch.full(x.shape[:1], t, dtype=torch.long, device=x.device)
+            epsilon = self.unet(x, step, cond)
+            if sampler == "ddim":
+                previous = timesteps[i + 1] if i + 1 < len(timesteps) else -1
+                x = self.schedule.ddim_step(x, epsilon, t, previous)
+            else:
+                fresh = torch.randn(x.shape, generator=generator, device=x.device) if t else None
+                x = self.schedule.ddpm_step(x, epsilon, t, fresh)
+        return x
+
+    def forward(self, *inputs: Tensor, noise: Tensor | None = None) -> Tensor:
+        """The raw executed actions ``[..., n_action_steps, A]``."""
+        cond, batch = self.condition(*inputs)
+        if noise is None:
+            noise = torch.randn(
+                cond.shape[0], self.config.horizon, self.action_dim, device=cond.device
+            )
+        chunk = self.action_normalizer.inverse(self.sample(cond, noise))  # [B, horizon, A]
+        start = self.config.n_obs_steps - 1
+        executed = chunk[:, start : start + self.config.n_action_steps]
+        return executed.reshape(*batch, *executed.shape[1:])
+
+
+class DiffusionChunkActor(ChunkActor):
+    """TorchRL actor around :class:`DiffusionPolicy`: observation keys in, ``"action_chunk"``
+    (the executed actions) out."""
+
+    @property
+    def policy(self) -> DiffusionPolicy:
+        return self.module
+
+
+class DiffusionLoss(nn.Module):
+    """DDPM's epsilon objective on a replay-buffer batch: ``"loss_diffusion"``, the mean squared
+    error of the U-Net's noise prediction at a uniform timestep, over every chunk entry.
+
+    The batch's ``"action_chunk"`` ``[B, horizon, A]`` starts at the oldest observed step;
+    ``validate`` samples a chunk with deterministic DDIM (``validation_steps``, from a fixed
+    latent) and returns its L1 to the expert's, normalised, padding left out (``"l1_chunk"``).
+    """
+
+    def __init__(self, policy: DiffusionPolicy) -> None:
+        super().__init__()
+        self.policy = policy
+
+    def _normalized(self, tensordict: TensorDictBase) -> tuple[Tensor, Tensor, Tensor]:
+        td = tensordict.reshape(-1) if tensordict.batch_dims != 1 else tensordict
+        policy, config = self.policy, self.policy.config
+        chunk = td.get(ACTION_CHUNK)
+        if chunk.shape[1:] != (config.horizon, policy.action_dim):
+            raise ValueError(
+                f"{ACTION_CHUNK!r}: expected shape [B, {config.horizon}, {policy.action_dim}] "
+                f"(horizon {config.horizon}), got {list(chunk.shape)}"
+            )
+        pad = td.get(ACTION_IS_PAD, None)
+        valid = torch.ones(chunk.shape[:2], dtype=torch.bool, device=chunk.device)
+        valid = valid if pad is None else ~pad
+        cond, _ = policy.condition(*(td.get(key) for key in policy.in_keys))
+        return cond, policy.action_normalizer(chunk), valid  # [B, G], [B, H, A], [B, H]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        cond, chunk, _ = self._normalized(tensordict)
+        schedule = self.policy.schedule
+        noise = torch.randn_like(chunk)
+        steps = torch.randint(0, schedule.num_steps, chunk.shape[:1], device=chunk.device)
+        predicted = self.policy.unet(schedule.add_noise(chunk, noise, steps), steps, cond)
+        return TensorDict({"loss_diffusion": (predicted - noise).pow(2).mean()})
+
+    @torch.no_grad()
+    def validate(self, tensordict: TensorDictBase) -> dict[str, Tensor]:
+        cond, chunk, valid = self._normalized(tensordict)
+        generator = torch.Generator(device=chunk.device).manual_seed(0)
+        noise = torch.randn(chunk.shape, generator=generator, device=chunk.device)
+        steps = self.policy.config.validation_steps
+        predicted = self.policy.sample(cond, noise, sampler="ddim", steps=steps)
+        return {"l1_chunk": masked_l1(predicted, chunk, valid)}
+
+
+def _build_dp(
+    config: DiffusionConfig,
+    action_dim: int,
+    state_shapes: Mapping[NestedKey, int],
+    camera_shapes: Mapping[NestedKey, tuple[int, int]],
+) -> DiffusionPolicy:
+    return DiffusionPolicy(config, action_dim, state_shapes)
+
+
+DP = PolicyFamily(
+    name="dp",
+    config_class=DiffusionConfig,
+    preset=diffusion_preset,
+    build=_build_dp,
+    actor=DiffusionChunkActor,
+    loss=lambda policy, config: DiffusionLoss(policy),
+    recipe="bc_diffusion",
+    cameras=False,
+    anchor_as_state=True,
+)
+"""Diffusion Policy's family record. Not in the registry yet: its recipe (``bc_diffusion``) and
+the observation history its windows and env need (``n_obs_steps``) land next."""
