@@ -61,3 +61,24 @@ def test_bad_arguments():
         window_dataset([], 4)
     with pytest.raises(ValueError, match="storage"):
         make_replay_buffer(window_dataset([episode(3)], 2), 4, storage="disk")
+
+
+def test_an_observation_history_concatenates_past_steps_and_the_window_starts_at_the_oldest():
+    ep = episode(6, image=False)
+    windows = window_dataset([ep], horizon=4, history=2)
+    state = torch.as_tensor(ep.obs["object-state"])  # [T, 10]
+    actions = torch.as_tensor(ep.actions)  # [T, A]
+    history = windows[OBSERVATION, "object-state"]
+    torch.testing.assert_close(history[0], torch.cat([state[0], state[0]]))  # first step repeated
+    torch.testing.assert_close(history[3], torch.cat([state[2], state[3]]))  # oldest first
+    torch.testing.assert_close(windows[ACTION_CHUNK][3], actions[2:6])  # a[t-1] .. a[t+2]
+    torch.testing.assert_close(windows[ACTION_CHUNK][0, 1:], actions[:3])
+    pad = windows[ACTION_IS_PAD]
+    assert pad[0].tolist() == [True, False, False, False]  # before the episode
+    assert pad[5].tolist() == [False, False, True, True]  # after it
+    assert not pad[1:4].any()
+    assert window_dataset([ep], horizon=4, history=1)[OBSERVATION, "object-state"].shape == (6, 10)
+    with pytest.raises(ValueError, match="low-dimensional entries only"):
+        window_dataset([episode(6)], horizon=4, history=2)
+    with pytest.raises(ValueError, match=r"history must be in \[1, horizon=4\]"):
+        window_dataset([ep], horizon=4, history=5)

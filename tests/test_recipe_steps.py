@@ -80,3 +80,17 @@ def test_the_results_record_keeps_results_json_as_it_was():
     )
     onnx = RunResults(**{**results.to_dict(), "onnx": {"max_abs_err": 1e-6}})
     assert list(onnx.to_dict()) == [*RESULTS_KEYS, "onnx"]
+
+
+def test_the_demos_step_gives_a_family_the_observation_history_it_reads(tmp_path, monkeypatch):
+    from rcp_modules.baselines.diffusion import DP
+    from rcp_modules.baselines.registry import FAMILIES
+
+    monkeypatch.setitem(FAMILIES, "dp", DP)
+    path = write(tmp_path / "demos.hdf5", [episode(20, image=False, seed=i) for i in range(4)])
+    plan = plan_run(config("bc_rcp", "+model.policy=dp", "env.proprio_keys=[robot0_joint_pos]"))
+    assert plan.family is DP and plan.family.observation_steps(plan.model) == 2
+    demos = load_demos(plan, path)
+    assert demos.train[ACTION_CHUNK].shape[1:] == (16, 8)  # from the older observed step
+    assert demos.spec.state == {"robot0_joint_pos": 14, "object-state": 20, "anchor": 16}
+    assert demos.spec.policy == "dp"

@@ -311,6 +311,7 @@ DP = PolicyFamily(
     recipe="bc_diffusion",
     cameras=False,
     anchor_as_state=True,
+    history_field="n_obs_steps",
 )
 """Diffusion Policy's family record. Not in the registry yet: its recipe (``bc_diffusion``) and
-the observation history its windows and env need (``n_obs_steps``) land next."""
+the observation history of its evaluation env (TorchRL's ``CatFrames``) land next."""

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import torch
 from tensordict import TensorDict
+from torch import Tensor
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
 from torchrl.envs import ActionChunkTransform
 
@@ -26,6 +27,7 @@ __all__ = [
     "load_observations",
     "load_windows",
     "make_replay_buffer",
+    "past_steps",
     "window_dataset",
 ]
 
@@ -47,16 +49,52 @@ def episode_tensordict(episode: Episode, index: int = 0) -> TensorDict:
     )
 
 
-def window_dataset(episodes: Sequence[Episode], horizon: int) -> TensorDict:
-    """Every step of every episode with its window of ``horizon`` actions: a TensorDict ``[N]``."""
+def window_dataset(episodes: Sequence[Episode], horizon: int, history: int = 1) -> TensorDict:
+    """Every step of every episode with its window of ``horizon`` actions: a TensorDict ``[N]``.
+
+    With ``history > 1`` (Diffusion Policy's observation horizon) each observation holds its
+    last ``history`` steps concatenated along its last axis, oldest first, the episode's first
+    step repeated before it (TorchRL ``CatFrames``' ``padding="same"``), and the window starts at
+    the oldest of them: ``a[t-history+1] .. a[t-history+horizon]``, the actions before the
+    episode repeating its first one and marked in ``"action_is_pad"``.
+    """
     if not episodes:
         raise ValueError("no episodes to build windows from")
     if horizon < 1:
         raise ValueError(f"horizon must be >= 1, got {horizon}")
+    if not 1 <= history <= horizon:
+        raise ValueError(f"history must be in [1, horizon={horizon}], got {history}")
     chunker = ActionChunkTransform(
         horizon, action_key=ACTION, chunk_key=ACTION_CHUNK, pad_key=ACTION_IS_PAD
     )
-    return torch.cat([chunker(episode_tensordict(ep, i)) for i, ep in enumerate(episodes)])
+    return torch.cat(
+        [_windows(episode_tensordict(ep, i), chunker, history) for i, ep in enumerate(episodes)]
+    )
+
+
+def past_steps(values: Tensor, history: int) -> Tensor:
+    """``[T, F]`` to ``[T, history * F]``: each step's last ``history`` values, oldest first, the
+    first step repeated before the start."""
+    steps = torch.arange(len(values))[:, None] - (history - 1) + torch.arange(history)  # [T, h]
+    return values[steps.clamp_min(0)].flatten(1)
+
+
+def _windows(episode: TensorDict, chunker: ActionChunkTransform, history: int) -> TensorDict:
+    if history == 1:
+        return chunker(episode)
+    observation = episode[OBSERVATION]
+    images = [key for key, value in observation.items() if value.dim() != 2]
+    if images:
+        raise ValueError(f"an observation history of low-dimensional entries only, not {images}")
+    n, early = len(episode), history - 1
+    actions = torch.cat([episode[ACTION][:1].expand(early, -1), episode[ACTION]])  # [T + h - 1, A]
+    chunks = chunker(TensorDict({ACTION: actions}, batch_size=[n + early]))[:n]
+    before = torch.arange(chunks[ACTION_CHUNK].shape[1]) < early - torch.arange(n)[:, None]
+    windows = episode.clone()
+    windows[OBSERVATION] = observation.apply(lambda value: past_steps(value, history))
+    windows[ACTION_CHUNK] = chunks[ACTION_CHUNK]
+    windows[ACTION_IS_PAD] = chunks[ACTION_IS_PAD] | before  # [T, H]
+    return windows
 
 
 def make_replay_buffer(
@@ -89,9 +127,11 @@ def load_windows(
     split: str | None = "train",
     obs_keys: Sequence[str] | None = None,
     action_space_name: str | None = "joint_position",
+    history: int = 1,
 ) -> TensorDict:
     """Read a robomimic file's ``split`` and build its windows (see :func:`window_dataset`)."""
-    return window_dataset(read_robomimic(path, obs_keys, split, action_space_name), horizon)
+    episodes = read_robomimic(path, obs_keys, split, action_space_name)
+    return window_dataset(episodes, horizon, history)
 
 
 def load_observations(

@@ -67,6 +67,13 @@ class PolicyFamily:
     check_run: Callable[[Any, Any], None] | None = None
     """``(train config, eval config)``: raises or warns, before training, on settings that do not
     go together for it."""
+    history_field: str | None = None
+    """The config field holding how many steps it observes (Diffusion Policy's ``n_obs_steps``):
+    its windows then carry that observation history (:func:`~rcp_modules.data.buffer.window_dataset`)."""
+
+    def observation_steps(self, config: Any) -> int:
+        """How many steps of observations a policy of this family with ``config`` reads."""
+        return int(getattr(config, self.history_field)) if self.history_field else 1
 
     def __post_init__(self) -> None:
         if getattr(self.config_class, "policy", None) != self.name:

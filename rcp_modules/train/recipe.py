@@ -151,14 +151,15 @@ def ensure_demos(cfg: DictConfig, progress: bool) -> Path:
 
 
 def load_demos(plan: RunPlan, path: Path) -> Demos:
-    """The windows of ``plan.model.horizon`` actions of each split, and the policy spec they give."""
+    """The windows of ``plan.model.horizon`` actions of each split (with the observation history
+    the family reads), and the policy spec they give."""
     cfg = plan.cfg
     state, cameras = policy_observations(cfg)
     keys = list(dict.fromkeys([*state, *cameras, ANCHOR_NAME]))
-    horizon = plan.model.horizon
+    horizon, history = plan.model.horizon, plan.family.observation_steps(plan.model)
 
     def windows(split: str) -> TensorDict:
-        return load_windows(path, horizon, split, keys, cfg.env.action_space)
+        return load_windows(path, horizon, split, keys, cfg.env.action_space, history)
 
     train = windows("train")
     valid = windows("valid") if demo_names(path, "valid") else None
