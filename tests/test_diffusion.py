@@ -183,3 +183,39 @@ def test_registered_its_family_trains_checkpoints_and_acts_through_the_shared_tr
     assert isinstance(policy, DiffusionPolicy) and payload["step"] == 4
     chunk = make_actor(policy)(data[:2].exclude(ACTION_CHUNK))[ACTION_CHUNK]
     assert chunk.shape == (2, 4, 3) and torch.isfinite(chunk).all()
+
+
+def test_it_acts_in_the_env_on_the_observation_history_its_windows_were_built_with(monkeypatch):
+    from rcp_modules.baselines.diffusion import DP
+    from rcp_modules.baselines.registry import FAMILIES
+    from rcp_modules.data.buffer import past_steps
+    from rcp_modules.envs import RobosuiteEnv
+    from rcp_modules.train.acting import EvalConfig
+    from rcp_modules.train.evaluation import evaluate_policy, history_transforms
+    from rcp_modules.train.spec import PolicySpec
+
+    monkeypatch.setitem(FAMILIES, "dp", DP)
+    config = diffusion_preset("small", **TINY, sampler="ddim", inference_steps=2)
+    spec = PolicySpec(config.to_dict(), 8, {"robot0_eef_pos": 6, "anchor": 16}, policy="dp")
+    assert history_transforms({**spec.to_dict(), "policy": "rcp", "model": {}}) == []
+    (history,) = history_transforms(spec.to_dict())
+    env = RobosuiteEnv("Lift", horizon=6).append_transform(history)
+    try:
+        env.set_seed(0)
+        eef = env.rollout(4, break_when_any_done=False)[OBSERVATION, "robot0_eef_pos"]  # [4, 6]
+    finally:
+        env.close()
+    # oldest first, the reset step repeated: past_steps of the steps as they came
+    torch.testing.assert_close(eef, past_steps(eef[:, 3:], 2))
+    assert not torch.allclose(eef[1:, :3], eef[1:, 3:])  # the arm moved: two distinct steps
+
+    state_dict = spec.build().state_dict()
+    kwargs = {"task": "Lift", "horizon": 6}
+    result = evaluate_policy(
+        spec.to_dict(),
+        state_dict,
+        kwargs,
+        EvalConfig(episodes=1, execution="open_loop"),
+        progress=False,
+    )
+    assert result.n_episodes == 1 and result.lengths == [6]

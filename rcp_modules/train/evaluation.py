@@ -8,14 +8,16 @@ from pathlib import Path
 
 import torch
 from tensordict.nn import TensorDictModuleBase
+from torchrl.envs import CatFrames, Compose, InitTracker, Transform, TransformedEnv
 from tqdm import tqdm
 
 from rcp_modules.envs import RobosuiteEnv
-from rcp_modules.keys import OBSERVATION, SUCCESS, camera_name
+from rcp_modules.keys import OBSERVATION, SUCCESS, camera_name, observation_key
 from rcp_modules.train.acting import EvalConfig, make_chunk_actor
 from rcp_modules.train.outcomes import EpisodeOutcome, EvalResult
+from rcp_modules.train.spec import PolicySpec
 
-__all__ = ["EpisodeRunner", "evaluate_policy", "run_episodes", "save_video"]
+__all__ = ["EpisodeRunner", "evaluate_policy", "history_transforms", "run_episodes", "save_video"]
 
 
 def save_video(frames: torch.Tensor, path: Path, fps: int = 20) -> Path:
@@ -34,10 +36,9 @@ class EpisodeRunner:
         self,
         make_env: Callable[[], RobosuiteEnv],
         make_actor: Callable[[], TensorDictModuleBase],
+        transforms: Sequence[Transform] = (),
     ) -> None:
-        from torchrl.envs import InitTracker, TransformedEnv
-
-        self.env = TransformedEnv(make_env(), InitTracker())
+        self.env = TransformedEnv(make_env(), Compose(InitTracker(), *transforms))
         self.camera = (
             camera_name(self.env.base_env.cameras[0]) if self.env.base_env.cameras else None
         )
@@ -75,13 +76,14 @@ def run_episodes(
     progress: bool = True,
     video_dir: Path | None = None,
     video_episodes: int = 3,
+    transforms: Sequence[Transform] = (),
 ) -> list[EpisodeOutcome]:
-    """Run one episode per seed, in order.
+    """Run one episode per seed, in order, in the env with ``transforms`` appended.
 
     With ``video_dir`` and a rendered camera, the first ``video_episodes`` episodes are saved as
     ``<video_dir>/episode_<seed>.mp4`` (the first camera's observation frames).
     """
-    runner = EpisodeRunner(make_env, make_actor)
+    runner = EpisodeRunner(make_env, make_actor, transforms)
     episodes = []
     try:
         bar = tqdm(seeds, desc="evaluation", unit="episode", disable=not progress)
@@ -91,6 +93,18 @@ def run_episodes(
     finally:
         runner.close()
     return episodes
+
+
+def history_transforms(spec: dict) -> list[Transform]:
+    """The env transforms a trained policy (its spec) needs: for a family that reads several
+    steps, TorchRL's ``CatFrames`` over its observations, oldest first and the reset step
+    repeated, as :func:`~rcp_modules.data.buffer.window_dataset` built its training windows."""
+    policy = PolicySpec(**spec)
+    steps = policy.family.observation_steps(policy.family.config_class(**policy.model))
+    if steps == 1:
+        return []
+    keys = [observation_key(name) for name in policy.state]
+    return [CatFrames(N=steps, dim=-1, in_keys=keys, padding="same")]
 
 
 _WORKER_RUNNER: EpisodeRunner | None = None
@@ -103,6 +117,7 @@ def _start_worker(spec, state_dict, env_kwargs, config, onnx_path) -> None:
     _WORKER_RUNNER = EpisodeRunner(
         lambda: RobosuiteEnv(**env_kwargs),
         lambda: make_chunk_actor(spec, state_dict, config, onnx_path, threads=1),
+        history_transforms(spec),
     )
 
 
@@ -145,6 +160,7 @@ def evaluate_policy(
             progress,
             video_dir,
             config.video_episodes,
+            history_transforms(spec),
         )
         return EvalResult.from_episodes(seeds, episodes)
     worker_args = (spec, state_dict, env_kwargs, config, onnx_path)
