@@ -1,7 +1,8 @@
-"""Parameter counts of the presets with one 224x224 camera and proprioception (paper Table A.1).
+"""Parameter counts of the presets with one 224x224 camera and proprioception (paper Table A.1),
+and of the Diffusion Policy baseline's sizes on Lift's state.
 
 Run: python benchmarks/param_counts.py [--action-dim 14]
-Prints a markdown table (total and per module) next to the paper's figures.
+Prints a markdown table (total and per module) next to the paper's figures, then one for DP.
 """
 
 from __future__ import annotations
@@ -9,7 +10,9 @@ from __future__ import annotations
 import argparse
 
 from rcp_modules import RecursiveCascadePolicy, preset
-from rcp_modules.keys import camera_key
+from rcp_modules.baselines.diffusion import DIFFUSION_PRESETS, DiffusionPolicy, diffusion_preset
+from rcp_modules.benchmarking import LIFT_STATE
+from rcp_modules.keys import ANCHOR, camera_key, observation_key
 
 PAPER_M = {"small": 12.84, "base": 19.76, "large": 70.34}
 
@@ -40,6 +43,22 @@ def main() -> None:
             f"| {name} | {total:,} | {paper:,.0f} | {100 * (total - paper) / paper:+.2f}% | {trunk:,} | "
             f"{count(encoder) - trunk:,} | {count(policy.generator):,} | {count(policy.aggregator):,} | "
             f"{count(policy.waypoint_encoder) + count(policy.decoder):,} |"
+        )
+    diffusion_counts()
+
+
+def diffusion_counts(action_dim: int = 8) -> None:
+    """DP's sizes on Lift's state and anchor (8-D joint actions), each observed over its steps."""
+    print("\n| Diffusion Policy preset | U-Net widths | total | U-Net |")
+    print("|---|---|---|---|")
+    for name in DIFFUSION_PRESETS:
+        config = diffusion_preset(name)
+        steps = config.n_obs_steps
+        state = {observation_key(k): steps * d for k, d in LIFT_STATE.items()}
+        policy = DiffusionPolicy(config, action_dim, {**state, ANCHOR: steps * action_dim})
+        print(
+            f"| {name} | {', '.join(map(str, config.down_dims))} | {count(policy):,} | "
+            f"{count(policy.unet):,} |"
         )
 
 

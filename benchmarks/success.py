@@ -31,6 +31,8 @@ TASKS = ("Lift", "Stack", "PickPlaceCan", "Square", "TwoArmLift")
 """The report grid's tasks, in the order its tables list them."""
 SEEDS = (0, 1, 2)
 """The report grid's training seeds: a goal is complete once all of them are in."""
+POLICIES = ("rcp", "act")
+"""The report grid's policies (``--policies`` adds any registered one, e.g. ``dp``)."""
 RCP_TARGETS = {"Lift": 1.0, "Stack": 0.98, "PickPlaceCan": 0.98, "Square": 0.85, "TwoArmLift": 0.9}
 """The report grid's goals for RCP's mean success over training seeds, beside RCP >= ACT."""
 
@@ -39,9 +41,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("overrides", nargs="*", help="hydra overrides given to every cell")
     parser.add_argument("--tasks", nargs="+", default=list(TASKS))
-    parser.add_argument(
-        "--policies", nargs="+", default=list(policy_names()), choices=policy_names()
-    )
+    parser.add_argument("--policies", nargs="+", default=list(POLICIES), choices=policy_names())
     parser.add_argument("--seeds", nargs="+", type=int, default=list(SEEDS))
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--eval-seeds", choices=sorted(SEED_OFFSETS), default="report")

@@ -158,16 +158,11 @@ def test_the_epsilon_objective_trains_the_unet():
         loss(windows(horizon=4))
 
 
-def test_registered_its_family_trains_checkpoints_and_acts_through_the_shared_trainer(
-    tmp_path, monkeypatch
-):
-    from rcp_modules.baselines.diffusion import DP
-    from rcp_modules.baselines.registry import FAMILIES
+def test_its_family_trains_checkpoints_and_acts_through_the_shared_trainer(tmp_path):
     from rcp_modules.data.buffer import make_replay_buffer
     from rcp_modules.train.spec import PolicySpec, fit_normalization, load_policy, make_actor
     from rcp_modules.train.trainer import TrainConfig, Trainer
 
-    monkeypatch.setitem(FAMILIES, "dp", DP)
     data = windows()
     spec = PolicySpec.from_data(diffusion_preset("small", **TINY), data, ["state"], [])
     assert spec.policy == "dp" and PolicySpec(**spec.to_dict()) == spec
@@ -185,16 +180,13 @@ def test_registered_its_family_trains_checkpoints_and_acts_through_the_shared_tr
     assert chunk.shape == (2, 4, 3) and torch.isfinite(chunk).all()
 
 
-def test_it_acts_in_the_env_on_the_observation_history_its_windows_were_built_with(monkeypatch):
-    from rcp_modules.baselines.diffusion import DP
-    from rcp_modules.baselines.registry import FAMILIES
+def test_it_acts_in_the_env_on_the_observation_history_its_windows_were_built_with():
     from rcp_modules.data.buffer import past_steps
     from rcp_modules.envs import RobosuiteEnv
     from rcp_modules.train.acting import EvalConfig
     from rcp_modules.train.evaluation import evaluate_policy, history_transforms
     from rcp_modules.train.spec import PolicySpec
 
-    monkeypatch.setitem(FAMILIES, "dp", DP)
     config = diffusion_preset("small", **TINY, sampler="ddim", inference_steps=2)
     spec = PolicySpec(config.to_dict(), 8, {"robot0_eef_pos": 6, "anchor": 16}, policy="dp")
     assert history_transforms({**spec.to_dict(), "policy": "rcp", "model": {}}) == []
@@ -219,3 +211,30 @@ def test_it_acts_in_the_env_on_the_observation_history_its_windows_were_built_wi
         progress=False,
     )
     assert result.n_episodes == 1 and result.lengths == [6]
+
+
+@pytest.mark.slow  # a recipe run: demos, 4 steps, 2 episodes of DDPM chunks
+def test_bc_diffusion_recipe_end_to_end(tmp_path):
+    import json
+    import subprocess
+
+    from rcp_modules.train.spec import load_policy
+    from tests.test_recipe import SHORT_RUN, recipe_command
+
+    run_dir = tmp_path / "run"
+    tiny = ["+model.overrides.down_dims=[16,32]", "+model.overrides.step_embed_dim=16"]
+    command = recipe_command(
+        tmp_path, run_dir, *SHORT_RUN, *tiny, "eval.episodes=2", "eval.horizon=10",
+        recipe="bc_diffusion",
+    )  # fmt: skip
+    done = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    results = json.loads((run_dir / "results.json").read_text())
+    assert results["policy"] == "dp" and results["execution"] == "open_loop"
+    assert results["episodes"]["length"] == [10, 10]
+    header = (run_dir / "metrics.csv").read_text().splitlines()[0].split(",")
+    assert {"train/loss_diffusion", "valid/l1_chunk"} <= set(header)
+    policy, payload = load_policy(run_dir / "checkpoint.pt")
+    assert isinstance(policy, DiffusionPolicy) and "train_model" in payload  # the moving average
+    anchor = payload["spec"]["state"]["anchor"]
+    assert anchor == 2 * 8  # two steps of the 8-D anchor

@@ -47,7 +47,7 @@ def recipe_command(
     common = ["env=Lift", f"data.cache_dir={tmp_path / 'demos'}", "progress=false"]
     if run_dir is not None:
         common.append(f"hydra.run.dir={run_dir}")
-    model = TINY_ACT if recipe == "bc_act" else TINY
+    model = {"bc_act": TINY_ACT, "bc_diffusion": []}.get(recipe, TINY)  # dp: the caller's sizes
     return [sys.executable, script, *common, *model, *overrides]
 
 

@@ -82,13 +82,11 @@ def test_the_results_record_keeps_results_json_as_it_was():
     assert list(onnx.to_dict()) == [*RESULTS_KEYS, "onnx"]
 
 
-def test_the_demos_step_gives_a_family_the_observation_history_it_reads(tmp_path, monkeypatch):
+def test_the_demos_step_gives_a_family_the_observation_history_it_reads(tmp_path):
     from rcp_modules.baselines.diffusion import DP
-    from rcp_modules.baselines.registry import FAMILIES
 
-    monkeypatch.setitem(FAMILIES, "dp", DP)
     path = write(tmp_path / "demos.hdf5", [episode(20, image=False, seed=i) for i in range(4)])
-    plan = plan_run(config("bc_rcp", "+model.policy=dp", "env.proprio_keys=[robot0_joint_pos]"))
+    plan = plan_run(config("bc_diffusion", "env.proprio_keys=[robot0_joint_pos]"))
     assert plan.family is DP and plan.family.observation_steps(plan.model) == 2
     demos = load_demos(plan, path)
     assert demos.train[ACTION_CHUNK].shape[1:] == (16, 8)  # from the older observed step

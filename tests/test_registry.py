@@ -136,9 +136,9 @@ def windows(n: int = 64, horizon: int = 4) -> TensorDict:
 
 
 def test_the_registry_lists_it_and_a_family_must_match_its_config():
-    assert policy_names() == ("rcp", "act", "toy") and family("toy") is TOY
+    assert policy_names() == ("rcp", "act", "dp", "toy") and family("toy") is TOY
     with pytest.raises(
-        ValueError, match=r"unknown policy 'bc'; expected one of \['rcp', 'act', 'toy'\]"
+        ValueError, match=r"unknown policy 'bc'; expected one of \['rcp', 'act', 'dp', 'toy'\]"
     ):
         family("bc")
     with pytest.raises(ValueError, match=r"ToyConfig\.policy must be 'toy2'"):

@@ -313,5 +313,4 @@ DP = PolicyFamily(
     anchor_as_state=True,
     history_field="n_obs_steps",
 )
-"""Diffusion Policy's family record. Not in the registry yet: its recipe (``bc_diffusion``) and
-the observation history of its evaluation env (TorchRL's ``CatFrames``) land next."""
+"""Diffusion Policy: state observations of the last ``n_obs_steps`` steps, no ONNX backend yet."""

@@ -9,11 +9,12 @@ from __future__ import annotations
 from torch import nn
 
 from rcp_modules.baselines.act import ACT
+from rcp_modules.baselines.diffusion import DP
 from rcp_modules.policy.family import RCP, PolicyFamily
 
 __all__ = ["FAMILIES", "family", "family_of", "policy_names"]
 
-FAMILIES: dict[str, PolicyFamily] = {f.name: f for f in (RCP, ACT)}
+FAMILIES: dict[str, PolicyFamily] = {f.name: f for f in (RCP, ACT, DP)}
 """Every policy family by name, in the order tables and figures list them."""
 
 
