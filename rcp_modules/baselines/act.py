@@ -26,13 +26,13 @@ from torch import Tensor, nn
 from torchrl.modules.models import ACTModel
 from torchrl.objectives import ACTLoss
 
-from rcp_modules.keys import ACTION, ACTION_CHUNK, ACTION_IS_PAD
+from rcp_modules.baselines.flat_state import FlatStatePolicy
+from rcp_modules.keys import ACTION_CHUNK, ACTION_IS_PAD
 from rcp_modules.policy.cascade import ChunkActor
 from rcp_modules.policy.family import PolicyFamily
 from rcp_modules.policy.loss import masked_l1
-from rcp_modules.policy.normalize import Stats, ZScore, set_stats
+from rcp_modules.policy.normalize import ZScore
 from rcp_modules.policy.presets import check_fields, from_preset
-from rcp_modules.policy.validation import check_batch, check_input
 
 __all__ = [
     "ACT",
@@ -126,64 +126,20 @@ def act_model(config: ACTConfig, obs_dim: int, action_dim: int) -> ACTModel:
     )
 
 
-class ACTPolicy(nn.Module):
-    """Raw low-dimensional observations in, raw ``action_chunk`` ``[..., chunk_size, A]`` out."""
+class ACTPolicy(FlatStatePolicy):
+    """Raw low-dimensional observations in (z-scored, concatenated), raw ``action_chunk``
+    ``[..., chunk_size, A]`` out."""
 
     def __init__(
         self, config: ACTConfig, action_dim: int, state_shapes: Mapping[NestedKey, int]
     ) -> None:
-        super().__init__()
-        if not state_shapes:
-            raise ValueError("ACTPolicy needs at least one low-dimensional observation")
+        super().__init__(action_dim, state_shapes, ZScore)
         self.config = config
-        self.action_dim = action_dim
-        self.state_shapes = dict(state_shapes)
-        self.state_normalizers = nn.ModuleList(ZScore(d) for d in self.state_shapes.values())
-        self.action_normalizer = ZScore(action_dim)
         self.model = act_model(config, sum(self.state_shapes.values()), action_dim)
-
-    @property
-    def in_keys(self) -> list[NestedKey]:
-        return list(self.state_shapes)
 
     @property
     def horizon(self) -> int:
         return self.config.chunk_size
-
-    def input_shapes(self) -> dict[NestedKey, tuple[tuple[int, ...], torch.dtype]]:
-        return {key: ((dim,), torch.float32) for key, dim in self.state_shapes.items()}
-
-    @property
-    def normalizers(self) -> dict[NestedKey, ZScore]:
-        """Every z-score module, by the key whose statistics it needs (``"action"`` for actions)."""
-        return {
-            ACTION: self.action_normalizer,
-            **dict(zip(self.state_shapes, self.state_normalizers, strict=True)),
-        }
-
-    def set_stats(self, stats: Mapping[NestedKey, Stats]) -> None:
-        set_stats(self.normalizers, stats)
-
-    def backbone_parameters(self) -> list[nn.Parameter]:
-        """Parameters trained at the backbone learning rate: none (no camera encoder)."""
-        return []
-
-    def flat_observation(self, *inputs: Tensor) -> tuple[Tensor, torch.Size]:
-        """Check raw inputs (ordered as ``in_keys``); z-scored and concatenated ``[B, obs_dim]``,
-        and the leading batch shape (flattened into ``B``)."""
-        if len(inputs) != len(self.in_keys):
-            raise ValueError(
-                f"expected {len(self.in_keys)} inputs {self.in_keys}, got {len(inputs)}"
-            )
-        for key, x in zip(self.in_keys, inputs, strict=True):
-            check_input(key, x, [self.state_shapes[key]])
-        check_batch(self.in_keys, [x.shape[:-1] for x in inputs])
-        batch = inputs[0].shape[:-1]
-        parts = [
-            norm(x.reshape(-1, x.shape[-1]))
-            for norm, x in zip(self.state_normalizers, inputs, strict=True)
-        ]
-        return torch.cat(parts, dim=-1), batch  # [B, obs_dim]
 
     def forward(self, *inputs: Tensor) -> Tensor:
         """Raw action chunk ``[..., chunk_size, A]`` with the latent at the prior mean."""

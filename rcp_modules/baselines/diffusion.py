@@ -33,13 +33,13 @@ from rcp_modules.baselines.diffusion_schedule import (
     schedule_betas,
 )
 from rcp_modules.baselines.diffusion_unet import ConditionalUnet1D
-from rcp_modules.keys import ACTION, ACTION_CHUNK, ACTION_IS_PAD
+from rcp_modules.baselines.flat_state import FlatStatePolicy
+from rcp_modules.keys import ACTION_CHUNK, ACTION_IS_PAD
 from rcp_modules.policy.cascade import ChunkActor
 from rcp_modules.policy.family import PolicyFamily
 from rcp_modules.policy.loss import masked_l1
-from rcp_modules.policy.normalize import MinMax, Stats, set_stats
+from rcp_modules.policy.normalize import MinMax
 from rcp_modules.policy.presets import check_fields, from_preset
-from rcp_modules.policy.validation import check_batch, check_input
 
 __all__ = [
     "DIFFUSION_PRESETS",
@@ -131,20 +131,15 @@ def diffusion_preset(name: str, **overrides: Any) -> DiffusionConfig:
     return from_preset(DiffusionConfig, DIFFUSION_PRESETS, name, overrides, "Diffusion preset")
 
 
-class DiffusionPolicy(nn.Module):
+class DiffusionPolicy(FlatStatePolicy):
     """Raw low-dimensional observations (``n_obs_steps`` steps each) in, the raw
     ``n_action_steps`` actions from the current step out, ``[..., n_action_steps, A]``."""
 
     def __init__(
         self, config: DiffusionConfig, action_dim: int, state_shapes: Mapping[NestedKey, int]
     ) -> None:
-        super().__init__()
-        if not state_shapes:
-            raise ValueError("DiffusionPolicy needs at least one low-dimensional observation")
-        self.config, self.action_dim = config, action_dim
-        self.state_shapes = dict(state_shapes)
-        self.state_normalizers = nn.ModuleList(MinMax(d) for d in self.state_shapes.values())
-        self.action_normalizer = MinMax(action_dim)
+        super().__init__(action_dim, state_shapes, MinMax)
+        self.config = config
         self.unet = ConditionalUnet1D(
             action_dim,
             sum(self.state_shapes.values()),
@@ -158,47 +153,9 @@ class DiffusionPolicy(nn.Module):
         )
 
     @property
-    def in_keys(self) -> list[NestedKey]:
-        return list(self.state_shapes)
-
-    @property
     def horizon(self) -> int:
         """The actions each call executes (``n_action_steps``), what the executors step through."""
         return self.config.n_action_steps
-
-    def input_shapes(self) -> dict[NestedKey, tuple[tuple[int, ...], torch.dtype]]:
-        return {key: ((dim,), torch.float32) for key, dim in self.state_shapes.items()}
-
-    @property
-    def normalizers(self) -> dict[NestedKey, MinMax]:
-        """Every min-max module, by the key whose statistics it needs (``"action"`` for actions)."""
-        return {
-            ACTION: self.action_normalizer,
-            **dict(zip(self.state_shapes, self.state_normalizers, strict=True)),
-        }
-
-    def set_stats(self, stats: Mapping[NestedKey, Stats]) -> None:
-        set_stats(self.normalizers, stats)
-
-    def backbone_parameters(self) -> list[nn.Parameter]:
-        """Parameters trained at the backbone learning rate: none (no camera encoder)."""
-        return []
-
-    def condition(self, *inputs: Tensor) -> tuple[Tensor, torch.Size]:
-        """Check raw inputs (ordered as ``in_keys``); the normalised observation features
-        ``[B, G]`` and the leading batch shape (flattened into ``B``)."""
-        if len(inputs) != len(self.in_keys):
-            raise ValueError(
-                f"expected {len(self.in_keys)} inputs {self.in_keys}, got {len(inputs)}"
-            )
-        for key, x in zip(self.in_keys, inputs, strict=True):
-            check_input(key, x, [self.state_shapes[key]])
-        check_batch(self.in_keys, [x.shape[:-1] for x in inputs])
-        parts = [
-            norm(x.reshape(-1, x.shape[-1]))
-            for norm, x in zip(self.state_normalizers, inputs, strict=True)
-        ]
-        return torch.cat(parts, dim=-1), inputs[0].shape[:-1]
 
     def sample(
         self,
@@ -226,7 +183,7 @@ class DiffusionPolicy(nn.Module):
 
     def forward(self, *inputs: Tensor, noise: Tensor | None = None) -> Tensor:
         """The raw executed actions ``[..., n_action_steps, A]``."""
-        cond, batch = self.condition(*inputs)
+        cond, batch = self.flat_observation(*inputs)
         if noise is None:
             noise = torch.randn(
                 cond.shape[0], self.config.horizon, self.action_dim, device=cond.device
@@ -271,7 +228,7 @@ class DiffusionLoss(nn.Module):
         pad = td.get(ACTION_IS_PAD, None)
         valid = torch.ones(chunk.shape[:2], dtype=torch.bool, device=chunk.device)
         valid = valid if pad is None else ~pad
-        cond, _ = policy.condition(*(td.get(key) for key in policy.in_keys))
+        cond, _ = policy.flat_observation(*(td.get(key) for key in policy.in_keys))
         return cond, policy.action_normalizer(chunk), valid  # [B, G], [B, H, A], [B, H]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
