@@ -219,6 +219,7 @@ def test_trainer_fits_act_and_logs_its_validation_metric(tmp_path):
     assert logged["train/loss_act"] == [1, 2, 3, 4] and "train/kl" in logged
 
 
+@pytest.mark.slow  # 35-55 s: a recipe run and its table; ACT trains in-process by default above
 def test_bc_act_recipe_end_to_end(tmp_path):
     run_dir = tmp_path / "run"
     command = recipe_command(

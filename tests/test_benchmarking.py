@@ -50,6 +50,7 @@ def test_cpuinfo_fields_match_whole_names():
     assert _cpuinfo_field(lines, "stepping") is None
 
 
+@pytest.mark.slow  # 13-21 s: an export and onnxruntime's optimised graph
 def test_exported_projections_are_gemms(tmp_path):
     """Token rows: every transformer projection runs as one Gemm in onnxruntime's graph."""
     policy = tiny_policy(depth=2).eval()

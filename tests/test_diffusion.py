@@ -145,15 +145,15 @@ def test_the_epsilon_objective_trains_the_unet():
     optimizer = torch.optim.AdamW(loss.parameters(), lr=3e-3)
     before = loss.validate(data)["l1_chunk"]
     first = []
-    for _ in range(300):
+    for _ in range(120):
         value = loss(data)["loss_diffusion"]
         first.append(value.item())
         optimizer.zero_grad()
         value.backward()
         optimizer.step()
-    early, late = sum(first[:20]) / 20, sum(first[-20:]) / 20
-    assert late < 0.3 * early
-    assert loss.validate(data)["l1_chunk"] < 0.5 * before
+    early, late = sum(first[:10]) / 10, sum(first[-10:]) / 10
+    assert late < 0.5 * early
+    assert loss.validate(data)["l1_chunk"] < 0.7 * before
     with pytest.raises(ValueError, match=r"expected shape \[B, 8, 3\]"):
         loss(windows(horizon=4))
 

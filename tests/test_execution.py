@@ -170,6 +170,7 @@ def test_evaluation_counts_an_unstable_episode_as_failed_and_goes_on(caplog, tmp
     assert "became unstable" in caplog.text
 
 
+@pytest.mark.slow  # 24-34 s; the recipe's end-to-end test evaluates in 2 workers by default
 def test_evaluation_workers_run_the_episodes_of_one_process(tmp_path):
     """Two workers taking seeds as they free up: the same episodes, videos of the first seeds."""
     import imageio.v2 as imageio

@@ -136,9 +136,8 @@ def test_export_rejects_a_depth_the_model_cannot_produce(tmp_path):
     assert not (tmp_path / "bad.onnx").exists()
 
 
-@pytest.mark.parametrize(
-    "residual_dims", [None, pytest.param([0, 1, 2, 4, 5, 6], marks=pytest.mark.slow)]
-)
+@pytest.mark.slow  # 15-20 s each: the residual decoder's export
+@pytest.mark.parametrize("residual_dims", [None, [0, 1, 2, 4, 5, 6]])
 def test_start_residual_cascade_matches_eager(tmp_path, residual_dims):
     policy = tiny_policy(start_residual=True, residual_dims=residual_dims).eval()
     runtime = OnnxPolicy(export_onnx(policy, tmp_path / "residual.onnx", 2))

@@ -40,6 +40,7 @@ def policy():
     return policy
 
 
+@pytest.mark.slow  # 14-21 s; test_int8_export_records_and_runs quantizes by default
 def test_gemms_rewritten_as_matmuls_compute_the_same(policy, tmp_path):
     source = export_onnx(policy, tmp_path / "fp32.onnx", 2)
     fold_constants(source, tmp_path / "folded.onnx")
