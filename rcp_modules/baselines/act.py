@@ -244,20 +244,11 @@ class ACTTrainingLoss(nn.Module):
         return {"l1_chunk": masked_l1(predicted, chunk, valid)}
 
 
-def _build_act(
-    config: ACTConfig,
-    action_dim: int,
-    state_shapes: Mapping[NestedKey, int],
-    camera_shapes: Mapping[NestedKey, tuple[int, int]],
-) -> ACTPolicy:
-    return ACTPolicy(config, action_dim, state_shapes)
-
-
 ACT = PolicyFamily(
     name="act",
     config_class=ACTConfig,
     preset=act_preset,
-    build=_build_act,
+    build=ACTPolicy.without_cameras,
     actor=ACTActor,
     loss=lambda policy, config: ACTTrainingLoss(policy),
     recipe="bc_act",

@@ -249,20 +249,11 @@ class DiffusionLoss(nn.Module):
         return {"l1_chunk": masked_l1(predicted, chunk, valid)}
 
 
-def _build_dp(
-    config: DiffusionConfig,
-    action_dim: int,
-    state_shapes: Mapping[NestedKey, int],
-    camera_shapes: Mapping[NestedKey, tuple[int, int]],
-) -> DiffusionPolicy:
-    return DiffusionPolicy(config, action_dim, state_shapes)
-
-
 DP = PolicyFamily(
     name="dp",
     config_class=DiffusionConfig,
     preset=diffusion_preset,
-    build=_build_dp,
+    build=DiffusionPolicy.without_cameras,
     actor=DiffusionChunkActor,
     loss=lambda policy, config: DiffusionLoss(policy),
     recipe="bc_diffusion",

@@ -5,6 +5,7 @@ Policy's U-Net condition both read one flat observation)."""
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import Any
 
 import torch
 from tensordict.utils import NestedKey
@@ -36,6 +37,18 @@ class FlatStatePolicy(nn.Module):
         self.state_shapes = dict(state_shapes)
         self.state_normalizers = nn.ModuleList(normalizer(d) for d in self.state_shapes.values())
         self.action_normalizer = normalizer(action_dim)
+
+    @classmethod
+    def without_cameras(
+        cls,
+        config: Any,
+        action_dim: int,
+        state_shapes: Mapping[NestedKey, int],
+        camera_shapes: Mapping[NestedKey, tuple[int, int]],
+    ) -> FlatStatePolicy:
+        """A family's ``build`` for a subclass ``cls(config, action_dim, state_shapes)``: the
+        spec's camera shapes are empty (its family takes no cameras)."""
+        return cls(config, action_dim, state_shapes)
 
     @property
     def in_keys(self) -> list[NestedKey]:
