@@ -1,4 +1,4 @@
-"""Latency per action chunk: RCP against TorchRL's ACT and Diffusion policies, each in torch eager
+"""Latency per action chunk: RCP against TorchRL's ACT and our Diffusion Policy, each in torch eager
 and in onnxruntime, the paper's Table B.2 protocol on this CPU; RCP in int8; chunks per second
 for batches of parallel envs.
 
@@ -21,12 +21,14 @@ keypoints per camera, plus proprioception) and ``rgb224`` (agentview at 224x224,
   and onnxruntime (``rcp_modules.deploy.act_export``). It takes one flat vector: with cameras,
   the obs group's trunk per camera (``obs.trunk``: the conv trunk for ``rgb``, ResNet-18 for
   ``rgb224``, as RCP uses it; same centre crop) with global average pooling, timed with it.
-- TorchRL ``DiffusionActor``, 100 DDPM steps, denoising the flattened chunk with an MLP (3
-  hidden layers of 2048, about RCP base's size without the camera trunk); same camera features. Eager:
-  the actor itself; onnxruntime: its chain unrolled (``rcp_modules.deploy.diffusion_export``).
-  ``Diffusion (10 DDIM steps)``: a deterministic DDIM chain over 10 of the same 100 timesteps
-  with the same network (TorchRL's actor has no such sampler; eager is the same chain module).
-  Noise is drawn per call, as the actor draws it.
+- Diffusion Policy (``rcp_modules.baselines.diffusion``, Chi et al.'s conditional U-Net) on the
+  state observations of its two observed steps, denoising a chunk of H: the paper's size
+  (``DIFFUSION_PRESETS["paper"]``, widths 256/512/1024) against RCP base and the grid's
+  (``small``) against RCP small at H=16, each with DDPM over its 100 timesteps (``DP-100``) and
+  DDIM over 10 of them (``DP-10``) from the same weights. Eager: the policy; onnxruntime: its
+  chain unrolled (``rcp_modules.deploy.diffusion_export``), fresh noise per call. A DDPM-100
+  chunk takes 100 U-Net calls, so DP is timed in a run of its own, with fewer calls, together
+  with RCP and ACT in onnxruntime at the same H: its ratios are within that run.
 - The success grid's sizes (``docs/results/success.md``), state at H=16: RCP small against ACT
   small (``ACT_PRESETS["small"]``: RCP small's width, ACT's layers), eager and onnxruntime, RCP
   small also in int8.
@@ -45,10 +47,10 @@ from pathlib import Path
 import numpy as np
 import torch
 from omegaconf import OmegaConf
-from tensordict import TensorDict
 from torch import Tensor, nn
 
 from rcp_modules.baselines.act import act_model, act_preset
+from rcp_modules.baselines.diffusion import DiffusionPolicy, diffusion_preset
 from rcp_modules.benchmarking import (
     LIFT_PROPRIO,
     LIFT_STATE,
@@ -59,13 +61,13 @@ from rcp_modules.benchmarking import (
     sgemm_peak_gflops,
 )
 from rcp_modules.deploy.act_export import ACTChunk
-from rcp_modules.deploy.diffusion_export import DenoisingChain
+from rcp_modules.deploy.diffusion_export import DenoisingChain, export_chain
 from rcp_modules.deploy.flat_observation import FlatObservation, FromObservation
 from rcp_modules.deploy.onnx_export import export_graph, export_onnx, random_observations
 from rcp_modules.deploy.onnx_policy import OnnxPolicy
 from rcp_modules.deploy.profiling import onnx_op_profile
 from rcp_modules.deploy.quantize import INT8, INT8_PER_CHANNEL, QUANTIZATION_ARGS, quantize_int8
-from rcp_modules.keys import camera_key, observation_key
+from rcp_modules.keys import ANCHOR_NAME, camera_key, observation_key
 from rcp_modules.policy.cascade import RecursiveCascadePolicy
 from rcp_modules.policy.encoders import trunk_channels
 from rcp_modules.policy.presets import camera_settings, preset
@@ -75,11 +77,12 @@ ACTION_DIM = 8
 DEPTHS = {4: 1, 16: 2, 64: 3}
 OBS_SETS = ("state", "rgb", "rgb224")
 BATCHES = (1, 8, 64)
-DIFFUSION_100, DIFFUSION_10 = "Diffusion (100 steps)", "Diffusion (10 DDIM steps)"
+DP_CHAINS = {"DP-100": ("ddpm", None), "DP-10": ("ddim", 10)}  # column -> sampler, steps
 EAGER, ORT, ORT_INT8 = "torch eager", "onnxruntime", "onnxruntime int8"
 ORT_INT8_CHANNEL = "onnxruntime int8 per channel"
 SIZES = {"base": "paper", "small": "small"}  # RCP preset -> the ACT_PRESETS size set against it
 ACT_MODELS = {"paper": "ACT", "small": "ACT small"}  # row names by ACT_PRESETS size
+DP_MODELS = {"paper": "DP", "small": "DP small"}  # row names by DIFFUSION_PRESETS size
 SIZE_PAIRS = {f"RCP {rcp}": ACT_MODELS[act] for rcp, act in SIZES.items()}  # row names
 GRID_SIZES_HORIZON = 16  # RCP small and ACT small (the success grid's policies): state at this H
 FLOPS_NOTE = (
@@ -140,20 +143,53 @@ def rcp_policy(depth: int, obs: str, size: str = "base") -> RecursiveCascadePoli
     return RecursiveCascadePolicy(config, ACTION_DIM, state, cameras).eval()
 
 
-def diffusion_actor(obs_dim: int, horizon: int):
-    from torchrl.modules import DiffusionActor
+def dp_model(size: str, chain: str) -> str:
+    """The row name of Diffusion Policy at ``size`` (a ``DIFFUSION_PRESETS`` name) with a chain."""
+    return f"{DP_MODELS[size]} ({'100 DDPM' if chain == 'DP-100' else '10 DDIM'} steps)"
 
-    chunk, width = horizon * ACTION_DIM, 2048
-    denoiser = nn.Sequential(
-        nn.Linear(chunk + obs_dim + 1, width),
-        nn.SiLU(),
-        nn.Linear(width, width),
-        nn.SiLU(),
-        nn.Linear(width, width),
-        nn.SiLU(),
-        nn.Linear(width, chunk),
-    )
-    return DiffusionActor(action_dim=chunk, score_network=denoiser, num_steps=100).eval()
+
+def dp_policy(horizon: int, size: str) -> DiffusionPolicy:
+    """Diffusion Policy on the state set's keys and the anchor, two steps of each, chunk H."""
+    config = diffusion_preset(size, horizon=horizon, n_action_steps=min(8, horizon - 1))
+    steps = config.n_obs_steps
+    state = {observation_key(n): steps * d for n, d in LIFT_STATE.items()}
+    state[observation_key(ANCHOR_NAME)] = steps * ACTION_DIM
+    return DiffusionPolicy(config, ACTION_DIM, state).eval()
+
+
+def build_dp(horizon: int, sizes: list[str], out_dir: Path) -> tuple[dict[str, Runner], dict]:
+    """Diffusion Policy's runners and facts, state, at ``horizon``, for each RCP size in ``sizes``
+    (the DP size set against it), both chains from the same weights."""
+    runners, facts = {}, {}
+    for size in (SIZES[rcp] for rcp in sizes):
+        policy = dp_policy(horizon, size)
+        inputs = random_observations(policy, 1)
+        arrays = [x.numpy() for x in inputs]
+        for chain, (sampler, steps) in DP_CHAINS.items():
+            policy.sampler, policy.inference_steps = sampler, steps
+            model, graph = dp_model(size, chain), DenoisingChain(policy)
+            run = lambda p=policy, s=sampler, n=steps, i=inputs: p.sample(  # noqa: E731
+                p.flat_observation(*i)[0], torch.randn(1, horizon, ACTION_DIM), s, n
+            )
+            fact = {"params": params(policy), "flops": count_flops(run)}
+            path = export_chain(
+                policy, out_dir / f"latency_state_h{horizon}_{model_stem(model)}.onnx"
+            )
+            noise = (1, graph.draws, horizon, ACTION_DIM)
+            for runtime, runner in (
+                (EAGER, run),
+                (ORT, ort_runner(OnnxPolicy(path), arrays, noise)),
+            ):
+                key = f"{model} | {runtime} | state | {horizon}"
+                runners[key], facts[key] = (
+                    runner,
+                    {**fact, **({"onnx": str(path)} if runtime == ORT else {})},
+                )
+    return runners, facts
+
+
+def model_stem(model: str) -> str:
+    return model.lower().replace(" (", "_").replace(" steps)", "").replace(" ", "_")
 
 
 def graph_path(stem: Path, family: str, size: str, quantization: str | None = None) -> Path:
@@ -216,25 +252,6 @@ def build(horizon: int, obs: str, out_dir: Path) -> tuple[dict[str, Runner], dic
         add(model, EAGER, run, **fact)
         add(model, ORT, ort_runner(OnnxPolicy(path), raw_arrays), **fact, onnx=str(path))
 
-    actor = diffusion_actor(obs_dim, horizon)
-    td = lambda: TensorDict({"observation": flat(*raw)}, batch_size=[1])  # noqa: E731
-    run = lambda: actor(td())  # noqa: E731
-    fact = {"params": params(actor, flat), "flops": count_flops(run)}
-    add(DIFFUSION_100, EAGER, run, **fact)
-    for model, chain in (
-        (DIFFUSION_100, DenoisingChain(actor, "ddpm")),
-        (DIFFUSION_10, DenoisingChain(actor, "ddim", steps=10)),
-    ):
-        graph = FromObservation(flat, chain).eval()
-        noise = (1, chain.noise_steps, chain.action_dim)
-        if model == DIFFUSION_10:
-            run = lambda g=graph, n=noise: g(*raw, torch.randn(n))  # noqa: E731
-            fact = {**fact, "flops": count_flops(run)}
-            add(model, EAGER, run, **fact)
-        example = [*flat_inputs(obs, 2)[0], torch.randn(2, *noise[1:])]
-        path = f"{stem}_{'ddpm100' if model == DIFFUSION_100 else 'ddim10'}.onnx"
-        path = export_graph(graph, example, path, [*names, "noise"], "action")
-        add(model, ORT, ort_runner(OnnxPolicy(path), raw_arrays, noise), **fact, onnx=str(path))
     return runners, facts
 
 
@@ -261,6 +278,20 @@ def batched_runners(out_dir: Path) -> dict[str, Runner]:
     return runners
 
 
+def dp_goals(rows: dict) -> list[tuple[str, float, bool]]:
+    """Issue 45's goals, from the DP run's rows (RCP and DP timed together): RCP base in
+    onnxruntime against DP at the paper's size, H=16, state."""
+    rcp = rows.get(f"RCP base | {ORT} | state | 16")
+    out = []
+    for chain, bound in (("DP-100", 10.0), ("DP-10", 1.0)):
+        dp = rows.get(f"{dp_model('paper', chain)} | {ORT} | state | 16")
+        if rcp and dp:
+            ratio = dp["median_ms"] / rcp["median_ms"]
+            goal = f"RCP base onnxruntime >= {bound:g}x faster than {chain} (paper size) onnxruntime at H=16 (state)"
+            out.append((goal, ratio, ratio >= bound))
+    return out
+
+
 def goals(rows: dict, peak: float) -> list[tuple[str, float, bool]]:
     def ms(model: str, runtime: str, obs: str, h: int) -> float | None:
         row = rows.get(f"{model} | {runtime} | {obs} | {h}")
@@ -275,14 +306,6 @@ def goals(rows: dict, peak: float) -> list[tuple[str, float, bool]]:
                 "RCP base onnxruntime >= 3x faster than ACT (paper size) onnxruntime at H=16 (state)",
                 act,
                 act >= 3,
-            )
-        )
-        diff = ms(DIFFUSION_100, ORT, "state", 16) / rcp("state", 16)
-        out.append(
-            (
-                "RCP base onnxruntime >= 30x faster than Diffusion (100 steps) onnxruntime at H=16 (state)",
-                diff,
-                diff >= 30,
             )
         )
         int8 = rcp("state", 16, ORT_INT8)
@@ -311,17 +334,18 @@ def goals(rows: dict, peak: float) -> list[tuple[str, float, bool]]:
 
 def ratio_rows(rows: dict) -> list[dict]:
     """Per RCP size, observation set and H: how many times slower each baseline is than RCP,
-    runtime by runtime, and how many times RCP's FLOPs it computes (RCP base against ACT at the
-    paper's size and Diffusion, RCP small against ACT small)."""
+    runtime by runtime, and how many times RCP's FLOPs it computes (RCP base against ACT and DP
+    at the paper's sizes, RCP small against ACT small and DP small), for the baselines in
+    ``rows``."""
     out = []
     for key in rows:
         model, runtime, obs, h = key.split(" | ")
         if model not in SIZE_PAIRS or runtime != ORT:
             continue
         entry = {"RCP": model, "ACT": SIZE_PAIRS[model], "obs": obs, "H": int(h)}
+        size = SIZES[model.removeprefix("RCP ")]
         baselines = {"ACT": SIZE_PAIRS[model]}
-        if model == "RCP base":
-            baselines.update({DIFFUSION_100: DIFFUSION_100, DIFFUSION_10: DIFFUSION_10})
+        baselines.update({chain: dp_model(size, chain) for chain in DP_CHAINS})
         for column, baseline in baselines.items():
             for backend in (EAGER, ORT):
                 base = rows.get(f"{baseline} | {backend} | {obs} | {h}")
@@ -435,6 +459,8 @@ def markdown(results: dict, calls: int, warmup: int, batch_calls: int) -> list[s
     for (model, backend), rates in table.items():
         cells = " | ".join(f"{rates[b]:.0f}" for b in BATCHES)
         lines.append(f"| {model} | {backend} | {cells} |")
+    if results.get("dp", {}).get("rows"):
+        lines += dp_markdown(results["dp"], peak)
     lines += ["", "| goal | measured | holds |", "|---|---|---|"]
     for g in results["goals"]:
         if "peak" in g["goal"]:
@@ -467,27 +493,8 @@ def markdown(results: dict, calls: int, warmup: int, batch_calls: int) -> list[s
     return lines
 
 
-def main() -> None:
-    import onnxruntime
-
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="H=16, 40 timed calls (smoke run)")
-    parser.add_argument("--out-dir", type=Path, default=ROOT / "docs" / "results")
-    parser.add_argument("--onnx-dir", type=Path, default=ROOT / "outputs" / "onnx")
-    args = parser.parse_args()
-    horizons = [16] if args.quick else [4, 16, 64]
-    calls, warmup = (40, 5) if args.quick else (200, 13)  # warm-up per block; 4 blocks
-    batch_calls = 20 if args.quick else 100
-    runners, facts = {}, {}
-    for obs in OBS_SETS:
-        for horizon in horizons:
-            print(f"exporting the models for {obs}, H={horizon}", flush=True)
-            r, f = build(horizon, obs, args.onnx_dir)
-            runners.update(r)
-            facts.update(f)
-    print(f"timing {len(runners)} models", flush=True)
-    peak = sgemm_peak_gflops()
-    timed = interleaved_median_ms(runners, calls=calls, warmup=warmup, progress=True)
+def timed_rows(timed: dict, facts: dict) -> dict:
+    """Each timed model's row: its facts, its timing, per action, per second and GFLOP/s."""
     rows = {}
     for key, t in timed.items():
         h = int(key.split(" | ")[-1])
@@ -497,11 +504,98 @@ def main() -> None:
         if "flops" in row:
             row["gflops"] = row["flops"] / (t["median_ms"] * 1e-3) / 1e9
         rows[key] = row
-    batched = interleaved_median_ms(
-        batched_runners(args.onnx_dir), calls=batch_calls, warmup=3, progress=True
+    return rows
+
+
+def time_dp(
+    horizons: list[int], runners: dict[str, Runner], facts: dict, onnx_dir: Path, calls: int
+) -> dict:
+    """Diffusion Policy's rows, state, per horizon in a run of their own beside RCP's and ACT's
+    onnxruntime runners at that horizon (timed again there, so that ratios are within one run)."""
+    rows = {}
+    for horizon in horizons:
+        sizes = list(SIZES) if horizon == GRID_SIZES_HORIZON else ["base"]
+        print(f"exporting Diffusion Policy, H={horizon}", flush=True)
+        dp_runners, dp_facts = build_dp(horizon, sizes, onnx_dir)
+        references = {
+            key: run
+            for key, run in runners.items()
+            if key.split(" | ")[1:] == [ORT, "state", str(horizon)]
+            and key.split(" | ")[0] in (*SIZE_PAIRS, *SIZE_PAIRS.values())
+        }
+        timed = interleaved_median_ms(
+            {**references, **dp_runners}, calls=calls, warmup=1, progress=True
+        )
+        rows.update(timed_rows(timed, {**facts, **dp_facts}))
+    return rows
+
+
+def dp_markdown(dp: dict, peak: float) -> list[str]:
+    """The DP run's rows and its baseline-over-RCP ratios."""
+    lines = [
+        "",
+        f"Diffusion Policy, state, in a run of its own with RCP and ACT in onnxruntime at the "
+        f"same H ({dp['calls']} timed calls and 4 warm-up calls per model; a DP-100 chunk is 100 "
+        "U-Net calls):",
+        "",
+        "| model | runtime | H | ms / chunk | params | GFLOP/s (share of peak) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for key, row in dp["rows"].items():
+        model, backend, _, h = key.split(" | ")
+        rate = f"{row['gflops']:.0f} ({row['gflops'] / peak:.0%})" if "gflops" in row else ""
+        lines.append(
+            f"| {model} | {backend} | {h} | {row['median_ms']:.2f} | "
+            f"{row['params'] / 1e6:.1f} M | {rate} |"
+        )
+    names = sorted({k for r in dp["ratios"] for k in r if "/ RCP" in k and k.startswith("DP")})
+    lines += [
+        "",
+        "| RCP | H | " + " | ".join(names) + " |",
+        "|---|---|" + "---|" * len(names),
+    ]
+    for r in dp["ratios"]:
+        cells = [f"{r[n]:.1f}x" if n in r else "" for n in names]
+        lines.append(f"| {r['RCP']} | {r['H']} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def main() -> None:
+    import onnxruntime
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="H=16, 40 timed calls (smoke run)")
+    parser.add_argument("--out-dir", type=Path, default=ROOT / "docs" / "results")
+    parser.add_argument("--onnx-dir", type=Path, default=ROOT / "outputs" / "onnx")
+    parser.add_argument(
+        "--obs", nargs="+", choices=OBS_SETS, default=list(OBS_SETS), help="observation sets"
     )
+    args = parser.parse_args()
+    horizons = [16] if args.quick else [4, 16, 64]
+    calls, warmup = (40, 5) if args.quick else (200, 13)  # warm-up per block; 4 blocks
+    dp_calls = 4 if args.quick else 12  # a DP-100 chunk at the paper's size takes seconds
+    batch_calls = 20 if args.quick else 100
+    runners, facts = {}, {}
+    for obs in args.obs:
+        for horizon in horizons:
+            print(f"exporting the models for {obs}, H={horizon}", flush=True)
+            r, f = build(horizon, obs, args.onnx_dir)
+            runners.update(r)
+            facts.update(f)
+    print(f"timing {len(runners)} models", flush=True)
+    peak = sgemm_peak_gflops()
+    timed = interleaved_median_ms(runners, calls=calls, warmup=warmup, progress=True)
+    rows = timed_rows(timed, facts)
+    batched = {}
+    if "state" in args.obs:
+        batched = interleaved_median_ms(
+            batched_runners(args.onnx_dir), calls=batch_calls, warmup=3, progress=True
+        )
     for key, t in batched.items():
         t["chunks_per_s"] = int(key.split(" | ")[-1]) * 1e3 / t["median_ms"]
+    dp_rows = (
+        time_dp(horizons, runners, facts, args.onnx_dir, dp_calls) if "state" in args.obs else {}
+    )
     peak_after = sgemm_peak_gflops()  # a machine that got busier during the run shows it here
     results = {
         "machine": machine(),
@@ -515,7 +609,11 @@ def main() -> None:
         "rows": rows,
         "ratios": ratio_rows(rows),
         "batched": batched,
-        "goals": [{"goal": g, "measured": m, "holds": ok} for g, m, ok in goals(rows, peak)],
+        "goals": [
+            {"goal": g, "measured": m, "holds": ok}
+            for g, m, ok in [*goals(rows, peak), *dp_goals(dp_rows)]
+        ],
+        "dp": {"calls": dp_calls, "rows": dp_rows, "ratios": ratio_rows(dp_rows)},
     }
     missed = any(not g["holds"] for g in results["goals"] if "RCP state" in g["goal"])
     profile_key = f"RCP base | {ORT} | state | 16"

@@ -256,4 +256,4 @@ def test_bc_act_recipe_end_to_end(tmp_path):
         [*command, "eval.backend=onnx"], capture_output=True, text=True, timeout=600
     )
     assert onnx.returncode != 0
-    assert "eval.backend='onnx' exports RCP policies only, not 'act'" in onnx.stderr
+    assert "eval.backend='onnx' exports RCP and DP policies only, not 'act'" in onnx.stderr

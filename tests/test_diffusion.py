@@ -67,6 +67,24 @@ def test_both_samplers_recover_the_clean_chunk_from_a_perfect_noise_prediction(s
     torch.testing.assert_close(sampled, clean, atol=1e-4, rtol=0)
 
 
+def test_the_reverse_steps_are_the_textbook_updates():
+    """DDPM's posterior mean and "fixed small" variance around the clipped clean sample
+    (Ho et al. eq. 7), and DDIM with eta = 0 (Song et al. eq. 12), as diffusers computes them."""
+    schedule = NoiseSchedule(schedule_betas(20))
+    a = schedule.alphas_cumprod.double()
+    x, eps, z = (torch.randn(2, 8, 3, generator=torch.Generator().manual_seed(i)) for i in range(3))
+    for t in (19, 7, 0):
+        x0 = schedule.clean_sample(x, eps, t).double()
+        prev = a[t - 1] if t else torch.tensor(1.0, dtype=torch.float64)
+        beta = 1 - a[t] / prev
+        mean = (prev.sqrt() * beta * x0 + (1 - beta).sqrt() * (1 - prev) * x) / (1 - a[t])
+        sigma = ((1 - prev) / (1 - a[t]) * beta).sqrt() if t else 0.0
+        expected = (mean + sigma * z).float()
+        torch.testing.assert_close(schedule.ddpm_step(x, eps, t, z), expected)
+        ddim = (prev.sqrt() * x0 + (1 - prev).sqrt() * eps).float()
+        torch.testing.assert_close(schedule.ddim_step(x, eps, t, t - 1), ddim)
+
+
 def test_the_forward_process_and_the_clipped_clean_sample_invert_each_other():
     schedule = NoiseSchedule(schedule_betas(100))
     clean, noise = torch.rand(4, 8, 2) * 2 - 1, torch.randn(4, 8, 2)
@@ -201,16 +219,47 @@ def test_it_acts_in_the_env_on_the_observation_history_its_windows_were_built_wi
     torch.testing.assert_close(eef, past_steps(eef[:, 3:], 2))
     assert not torch.allclose(eef[1:, :3], eef[1:, 3:])  # the arm moved: two distinct steps
 
-    state_dict = spec.build().state_dict()
+    policy = spec.build()
     kwargs = {"task": "Lift", "horizon": 6}
+    evaluation = EvalConfig(episodes=1, execution="open_loop", reward_shaping=True)
+    torch.manual_seed(0)
     result = evaluate_policy(
-        spec.to_dict(),
-        state_dict,
-        kwargs,
-        EvalConfig(episodes=1, execution="open_loop"),
-        progress=False,
+        spec.to_dict(), policy.state_dict(), kwargs, evaluation, progress=False
     )
     assert result.n_episodes == 1 and result.lengths == [6]
+
+
+def test_it_acts_through_onnxruntime_as_in_torch(tmp_path):
+    """``eval.backend=onnx``: the unrolled chain acts, drawing its noise as eager does, so from
+    the same torch seed the episode is the same."""
+    from dataclasses import replace
+
+    from rcp_modules.deploy.diffusion_export import export_diffusion_for_acting
+    from rcp_modules.train.acting import EvalConfig
+    from rcp_modules.train.evaluation import evaluate_policy
+    from rcp_modules.train.spec import PolicySpec
+
+    config = diffusion_preset("small", **TINY, train_timesteps=4, validation_steps=2)
+    spec = PolicySpec(config.to_dict(), 8, {"robot0_eef_pos": 6, "anchor": 16}, policy="dp")
+    policy = spec.build().eval()
+    record = export_diffusion_for_acting(policy, tmp_path / "policy.onnx", timing_calls=0)
+    assert record["sampler"] == "ddpm" and record["max_abs_err"] <= 1e-4
+    kwargs = {"task": "Lift", "horizon": 12}
+    torch_eval = EvalConfig(episodes=1, execution="open_loop", reward_shaping=True)
+    results = []
+    for evaluation, path in (
+        (torch_eval, None),
+        (replace(torch_eval, backend="onnx"), tmp_path / "policy.onnx"),
+    ):
+        torch.manual_seed(3)
+        results.append(
+            evaluate_policy(
+                spec.to_dict(), policy.state_dict(), kwargs, evaluation, False, onnx_path=path
+            )
+        )
+    eager, onnx = results
+    assert eager.lengths == onnx.lengths == [12]
+    assert onnx.max_rewards == pytest.approx(eager.max_rewards, abs=1e-4)
 
 
 @pytest.mark.slow  # a recipe run: demos, 4 steps, 2 episodes of DDPM chunks

@@ -279,6 +279,26 @@ def test_the_moving_average_follows_the_optimiser_weights_and_is_what_acts(tmp_p
     assert payload["ema_updates"] == 4 and "train_model" in payload
 
 
+def test_the_warmed_up_average_starts_short_as_chi_et_al(tmp_path):
+    """``train.ema_power``: update n moves the average 1 - d of the way, d = min(decay, 1 - n**-p)."""
+    torch.manual_seed(0)
+    trainer = tiny_trainer(tmp_path, steps=3, name="warm.pt", ema_decay=0.99, ema_power=0.75)
+    expected = None
+    for n in range(3):
+        trainer.train_step()
+        weights = {k: v.clone() for k, v in trainer.policy.state_dict().items()}
+        d = min(0.99, 1 - n**-0.75) if n else 0.0  # the first update copies; then 0, 0.41
+        expected = weights if expected is None else {
+            k: d * expected[k] + (1 - d) * weights[k] for k in weights
+        }  # fmt: skip
+    for name, value in trainer.acting_policy.state_dict().items():
+        torch.testing.assert_close(value, expected[name], msg=f"{name} is not the warmed average")
+    with pytest.raises(
+        ValueError, match=r"train.ema_power=0.75: must be > 0, with train.ema_decay"
+    ):
+        TrainConfig(ema_power=0.75)
+
+
 def test_resume_continues_the_moving_average(tmp_path):
     torch.manual_seed(0)
     straight = tiny_trainer(tmp_path, steps=10, name="straight.pt", ema_decay=0.8)

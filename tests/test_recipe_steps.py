@@ -38,9 +38,16 @@ def test_the_plan_resolves_the_family_and_its_configs_before_any_work():
 
 def test_the_plan_refuses_settings_that_do_not_go_together():
     with pytest.raises(
-        ValueError, match=r"eval\.backend='onnx' exports RCP policies only, not 'act'"
+        ValueError, match=r"eval\.backend='onnx' exports RCP and DP policies only, not 'act'"
     ):
         plan_run(config("bc_act", "eval.backend=onnx"))
+    assert plan_run(config("bc_diffusion", "eval.backend=onnx")).evaluation.backend == "onnx"
+    with pytest.raises(ValueError, match=r"eval\.quantize=int8: Diffusion Policy's graph is"):
+        plan_run(config("bc_diffusion", "eval.backend=onnx", "eval.quantize=int8"))
+    with pytest.raises(ValueError, match=r"eval\.sampler=\"ddim\" is an option of DP policies"):
+        plan_run(config("bc_rcp", "+eval.sampler=ddim"))
+    with pytest.raises(ValueError, match=r"eval\.inference_steps=10: .* DDPM runs every"):
+        plan_run(config("bc_diffusion", "eval.sampler=ddpm", "eval.inference_steps=10"))
     with pytest.raises(ValueError, match=r"eval\.episodes=2 is fewer than the 4 processes"):
         plan_run(config("bc_rcp", "eval.episodes=2"), world_size=4)
     with pytest.warns(UserWarning, match=r"train\.segment_ratio=1\.0 trains segment mode only"):

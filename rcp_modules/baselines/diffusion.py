@@ -157,6 +157,38 @@ class DiffusionPolicy(FlatStatePolicy):
         """The actions each call executes (``n_action_steps``), what the executors step through."""
         return self.config.n_action_steps
 
+    sampler: str | None = None
+    """Acting's sampler (``eval.sampler``), from the same weights; ``None``: the config's."""
+    inference_steps: int | None = None
+    """Acting's DDIM steps (``eval.inference_steps``); ``None``: the config's."""
+
+    def acting_chain(self) -> tuple[str, list[int]]:
+        """The sampler acting runs and its timesteps, last first: :attr:`sampler` and
+        :attr:`inference_steps` where set, else the config's."""
+        sampler = self.sampler or self.config.sampler
+        steps = self.inference_steps
+        if steps is None and sampler == self.config.sampler:
+            steps = self.config.inference_steps
+        return sampler, self.schedule.timesteps(sampler, steps)
+
+    def denoise_step(
+        self,
+        x: Tensor,
+        cond: Tensor,
+        sampler: str,
+        timesteps: list[int],
+        i: int,
+        fresh: Tensor | None = None,
+    ) -> Tensor:
+        """The chain's ``i``-th reverse step from ``x`` (``[B, horizon, A]``); DDPM adds
+        ``fresh`` noise scaled by its variance (``None``: the posterior mean)."""
+        t = timesteps[i]
+        previous = timesteps[i + 1] if i + 1 < len(timesteps) else -1
+        step = torch.full(x.shape[:1], t, dtype=torch.long, device=x.device)
+        epsilon = self.unet(x, step, cond)  # [B, horizon, A]
+        coefficients = self.schedule.step_coefficients(sampler, t, previous).to(x.device)
+        return self.schedule.reverse_step(x, epsilon, coefficients, fresh)
+
     def sample(
         self,
         cond: Tensor,
@@ -165,20 +197,19 @@ class DiffusionPolicy(FlatStatePolicy):
         steps: int | None = None,
         generator: torch.Generator | None = None,
     ) -> Tensor:
-        """The denoised normalised chunk ``[B, horizon, A]`` from the initial latent ``noise``;
-        DDPM draws each step's noise from ``generator`` (default: torch's)."""
-        sampler = sampler or self.config.sampler
-        timesteps = self.schedule.timesteps(sampler, steps or self.config.inference_steps)
+        """The denoised normalised chunk ``[B, horizon, A]`` from the initial latent ``noise``,
+        with ``sampler`` over ``steps`` (default: :meth:`acting_chain`); DDPM draws each step's
+        noise from ``generator`` (default: torch's)."""
+        if sampler is None:
+            sampler, timesteps = self.acting_chain()
+        else:
+            timesteps = self.schedule.timesteps(sampler, steps)
         x = noise
         for i, t in enumerate(timesteps):
-            step = torch.full(x.shape[:1], t, dtype=torch.long, device=x.device)
-            epsilon = self.unet(x, step, cond)
-            if sampler == "ddim":
-                previous = timesteps[i + 1] if i + 1 < len(timesteps) else -1
-                x = self.schedule.ddim_step(x, epsilon, t, previous)
-            else:
-                fresh = torch.randn(x.shape, generator=generator, device=x.device) if t else None
-                x = self.schedule.ddpm_step(x, epsilon, t, fresh)
+            fresh = None
+            if sampler == "ddpm" and t:
+                fresh = torch.randn(x.shape, generator=generator, device=x.device)
+            x = self.denoise_step(x, cond, sampler, timesteps, i, fresh)
         return x
 
     def forward(self, *inputs: Tensor, noise: Tensor | None = None) -> Tensor:
@@ -249,6 +280,13 @@ class DiffusionLoss(nn.Module):
         return {"l1_chunk": masked_l1(predicted, chunk, valid)}
 
 
+def _check_run(train: Any, evaluation: Any) -> None:
+    if evaluation.quantize is not None:
+        raise ValueError(
+            f"eval.quantize={evaluation.quantize}: Diffusion Policy's graph is exported in fp32 only"
+        )
+
+
 DP = PolicyFamily(
     name="dp",
     config_class=DiffusionConfig,
@@ -259,6 +297,11 @@ DP = PolicyFamily(
     recipe="bc_diffusion",
     cameras=False,
     anchor_as_state=True,
+    executed_field="n_action_steps",
+    acting_options=("sampler", "inference_steps"),
+    onnx_export="rcp_modules.deploy.diffusion_export.export_diffusion_for_acting",
+    check_run=_check_run,
     history_field="n_obs_steps",
 )
-"""Diffusion Policy: state observations of the last ``n_obs_steps`` steps, no ONNX backend yet."""
+"""Diffusion Policy: state observations of the last ``n_obs_steps`` steps, ``n_action_steps`` of
+each chunk executed; ``eval.sampler`` and ``eval.inference_steps`` choose the chain it acts with."""

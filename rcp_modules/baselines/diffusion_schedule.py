@@ -14,11 +14,21 @@ import math
 import torch
 from torch import Tensor, nn
 
-__all__ = ["BETA_SCHEDULES", "SAMPLERS", "NoiseSchedule", "ddim_timesteps", "schedule_betas"]
+__all__ = [
+    "BETA_SCHEDULES",
+    "SAMPLERS",
+    "STEP_COEFFICIENTS",
+    "NoiseSchedule",
+    "ddim_timesteps",
+    "draw_noise",
+    "schedule_betas",
+]
 
 BETA_SCHEDULES = ("squaredcos_cap_v2", "linear")
 SAMPLERS = ("ddpm", "ddim")
 MAX_BETA = 0.999
+STEP_COEFFICIENTS = ("clean_noise", "clean_scale", "clean", "noisy", "epsilon", "noise")
+"""What :meth:`NoiseSchedule.step_coefficients` holds, in order."""
 
 
 def schedule_betas(
@@ -54,6 +64,12 @@ def ddim_timesteps(num_steps: int, steps: int) -> list[int]:
     return [i * stride for i in reversed(range(steps))]
 
 
+def draw_noise(draws: int, shape: tuple[int, ...]) -> Tensor:
+    """``draws`` standard-normal tensors of ``shape`` ``[B, ...]`` from torch's generator, drawn
+    one after another as a sampler draws them, stacked on axis 1: ``[B, draws, ...]``."""
+    return torch.stack([torch.randn(shape) for _ in range(draws)], dim=1)
+
+
 class NoiseSchedule(nn.Module):
     """The cumulative products of a beta schedule as buffers, the forward process and one reverse
     step of either sampler. Samples are ``[..., T, A]``; ``clip`` bounds the predicted clean
@@ -81,29 +97,51 @@ class NoiseSchedule(nn.Module):
         sample = (noisy - (1 - alpha_bar).sqrt() * epsilon) / alpha_bar.sqrt()
         return sample if self.clip is None else sample.clamp(-self.clip, self.clip)
 
+    def step_coefficients(self, sampler: str, t: int, t_previous: int) -> Tensor:
+        """One reverse step of ``sampler`` from ``t`` to ``t_previous`` (``-1``: the clean sample,
+        diffusers' ``set_alpha_to_one``) as :data:`STEP_COEFFICIENTS` ``[6]``, what
+        :meth:`reverse_step` applies: DDPM's posterior mean around the clipped clean sample with
+        its "fixed small" variance, or deterministic DDIM."""
+        alpha_bar = self.alphas_cumprod[t].double()
+        previous = self.alphas_cumprod[t_previous].double() if t_previous >= 0 else 1.0
+        previous = torch.as_tensor(previous, dtype=torch.float64)
+        zero = torch.zeros((), dtype=torch.float64)
+        if sampler == "ddim":
+            x0, noisy, epsilon, noise = previous.sqrt(), zero, (1 - previous).sqrt(), zero
+        elif sampler == "ddpm":
+            alpha = alpha_bar / previous
+            beta = 1 - alpha
+            x0 = previous.sqrt() * beta / (1 - alpha_bar)
+            noisy, epsilon = alpha.sqrt() * (1 - previous) / (1 - alpha_bar), zero
+            variance = ((1 - previous) / (1 - alpha_bar) * beta).clamp_min(1e-20)
+            noise = variance.sqrt() if t > 0 else zero
+        else:
+            raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
+        clean = torch.stack([(1 - alpha_bar).sqrt(), 1 / alpha_bar.sqrt()])
+        return torch.cat([clean, torch.stack([x0, noisy, epsilon, noise])]).float()
+
+    def reverse_step(
+        self, noisy: Tensor, epsilon: Tensor, coefficients: Tensor, noise: Tensor | None = None
+    ) -> Tensor:
+        """``x_{t'}`` from ``x_t`` and the predicted noise with a step's :meth:`step_coefficients`
+        (``[6]``, a tensor, so that one traced step serves every timestep): the clean sample
+        ``(x - e0 * eps) * e1``, clipped, then ``c0 * x0 + c1 * x + c2 * eps + c3 * noise``
+        (``noise`` ``None``: left out)."""
+        sample = (noisy - coefficients[0] * epsilon) * coefficients[1]
+        if self.clip is not None:
+            sample = sample.clamp(-self.clip, self.clip)
+        x = coefficients[2] * sample + coefficients[3] * noisy + coefficients[4] * epsilon
+        return x if noise is None else x + coefficients[5] * noise
+
     def ddpm_step(self, noisy: Tensor, epsilon: Tensor, t: int, noise: Tensor | None) -> Tensor:
-        """``x_{t-1}`` from ``x_t``: the posterior mean around the clipped clean sample, plus the
-        "fixed small" variance times ``noise`` for ``t > 0`` (``None``: the mean alone)."""
-        alpha_bar = self.alphas_cumprod[t]
-        previous = self.alphas_cumprod[t - 1] if t > 0 else torch.ones_like(alpha_bar)
-        alpha, beta = alpha_bar / previous, 1 - alpha_bar / previous
-        sample = self.clean_sample(noisy, epsilon, t)
-        mean = (previous.sqrt() * beta * sample + alpha.sqrt() * (1 - previous) * noisy) / (
-            1 - alpha_bar
-        )
-        if t == 0 or noise is None:
-            return mean
-        variance = ((1 - previous) / (1 - alpha_bar) * beta).clamp_min(1e-20)
-        return mean + variance.sqrt() * noise
+        """``x_{t-1}`` from ``x_t``: the posterior mean, plus its variance times ``noise`` for
+        ``t > 0`` (``None``: the mean alone)."""
+        return self.reverse_step(noisy, epsilon, self.step_coefficients("ddpm", t, t - 1), noise)
 
     def ddim_step(self, noisy: Tensor, epsilon: Tensor, t: int, t_previous: int) -> Tensor:
-        """Deterministic DDIM from ``t`` to ``t_previous`` (``-1``: the clean sample, diffusers'
-        ``set_alpha_to_one``)."""
-        previous = (
-            self.alphas_cumprod[t_previous] if t_previous >= 0 else self.alphas_cumprod.new_ones(())
-        )
-        sample = self.clean_sample(noisy, epsilon, t)
-        return previous.sqrt() * sample + (1 - previous).sqrt() * epsilon
+        """Deterministic DDIM from ``t`` to ``t_previous`` (``-1``: the clean sample)."""
+        coefficients = self.step_coefficients("ddim", t, t_previous)
+        return self.reverse_step(noisy, epsilon, coefficients)
 
     def timesteps(self, sampler: str, steps: int | None = None) -> list[int]:
         """The reverse chain's timesteps, last first: every one for ``ddpm`` (``steps`` must be

@@ -1,145 +1,355 @@
-"""TorchRL's ``DiffusionActor`` as one ONNX graph: its denoising loop unrolled over fixed timesteps.
+"""Diffusion Policy's denoising chain as one ONNX graph: raw observations and the chain's noise in,
+the raw executed actions out, the U-Net unrolled over the chain's fixed timesteps.
 
-The actor's ``_DDPMModule`` runs DDPM over every one of its ``num_steps`` timesteps (linear betas);
-it has no sampler that skips timesteps, and ``DiffusionActor(num_steps=10)`` is another model
-(a 10-step schedule, trained as such), not 10 steps of a 100-step one. :class:`DenoisingChain`
-unrolls either the actor's own chain (``"ddpm"``, every timestep, the actor's arithmetic) or a
-deterministic DDIM chain (``"ddim"``, eta = 0, Song et al. 2021) over ``steps`` evenly spaced
-timesteps of the same schedule with the same score network: DDIM-style 10 of 100 steps, the
-usual deployment setting, needs no retraining.
-
-Noise is a graph input (onnxruntime's CPU provider has no ``RandomNormalLike`` at opset 23):
-``noise`` ``[B, n, D]`` holds the initial latent and, for DDPM, the noise added after each step
-``t > 0`` in the order the actor draws them. ``stochastic=False`` starts from zeros and adds
-nothing, as the actor under ``InteractionType.DETERMINISTIC``; the graph then has no ``noise``.
+The chain is the one the policy acts with (:meth:`~rcp_modules.baselines.diffusion.DiffusionPolicy.acting_chain`):
+DDPM over every training timestep, or deterministic DDIM over ``inference_steps`` of them, from
+the same weights. Noise is a graph input (onnxruntime's CPU provider has no ``RandomNormalLike``
+at opset 23): ``noise`` ``[B, draws, horizon, A]`` holds the initial latent and, for DDPM, the
+noise added after each step ``t > 0``, in the order the eager policy draws them, so that
+:func:`~rcp_modules.baselines.diffusion_schedule.draw_noise` after ``torch.manual_seed(s)`` gives the graph the eager policy's own draws.
 """
 
 from __future__ import annotations
 
+import json
 import os
+import tempfile
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from torch import Tensor, nn
-from torchrl.modules import DiffusionActor
 
-from rcp_modules.baselines.diffusion_schedule import SAMPLERS, ddim_timesteps
-from rcp_modules.deploy.onnx_export import export_graph
+from rcp_modules.baselines.diffusion import DiffusionPolicy
+from rcp_modules.baselines.diffusion_schedule import draw_noise
+from rcp_modules.benchmarking import TIMING_PROTOCOL, interleaved_median_ms, machine
+from rcp_modules.deploy.onnx_compose import GraphAssembly
+from rcp_modules.deploy.onnx_export import (
+    BATCH_AXIS,
+    EXPORTER,
+    OPSET,
+    RunOnnx,
+    export_graph,
+    random_observations,
+    save_checked,
+)
+from rcp_modules.files import write_atomic
+from rcp_modules.keys import ACTION_CHUNK, flat_name
 
 __all__ = [
+    "NOISE_INPUT",
+    "ChainEnd",
+    "ChainStart",
+    "DenoiseStep",
     "DenoisingChain",
-    "chain_inputs",
+    "chain_errors",
+    "chain_latency",
     "chain_metadata",
-    "export_diffusion",
+    "export_chain",
+    "export_diffusion_for_acting",
 ]
 
-OBSERVATION_INPUT, NOISE_INPUT, ACTION_OUTPUT = "observation", "noise", "action"
+NOISE_INPUT = "noise"
+
+
+class ChainStart(nn.Module):
+    """Raw observations (``in_keys`` order) to the U-Net's condition ``[B, G]``."""
+
+    def __init__(self, policy: DiffusionPolicy) -> None:
+        super().__init__()
+        self.policy = policy
+
+    def forward(self, *observations: Tensor) -> Tensor:
+        return self.policy.flat_observation(*observations)[0]
+
+
+class DenoiseStep(nn.Module):
+    """One reverse step of any timestep: ``x`` ``[B, horizon, A]``, the condition, the timestep
+    ``t`` (a scalar), its :meth:`~rcp_modules.baselines.diffusion_schedule.NoiseSchedule.step_coefficients`
+    ``[6]`` and ``fresh`` noise like ``x`` to the next ``x``."""
+
+    def __init__(self, policy: DiffusionPolicy) -> None:
+        super().__init__()
+        self.policy = policy
+
+    def forward(
+        self, x: Tensor, cond: Tensor, t: Tensor, coefficients: Tensor, fresh: Tensor
+    ) -> Tensor:
+        epsilon = self.policy.unet(x, t.expand(x.shape[0]), cond)  # [B, horizon, A]
+        return self.policy.schedule.reverse_step(x, epsilon, coefficients, fresh)
+
+
+class ChainEnd(nn.Module):
+    """The denoised normalised chunk to the raw executed actions ``[B, n_action_steps, A]``."""
+
+    def __init__(self, policy: DiffusionPolicy) -> None:
+        super().__init__()
+        self.policy = policy
+
+    def forward(self, x: Tensor) -> Tensor:
+        config = self.policy.config
+        chunk = self.policy.action_normalizer.inverse(x)  # [B, horizon, A]
+        start = config.n_obs_steps - 1
+        return chunk[:, start : start + config.n_action_steps]
 
 
 class DenoisingChain(nn.Module):
-    """A ``DiffusionActor``'s reverse chain over fixed timesteps: ``observation`` ``[B, O]`` (and
-    ``noise`` ``[B, noise_steps, D]``) to the denoised action ``[B, D]``.
+    """A :class:`DiffusionPolicy`'s acting chain over its fixed timesteps: raw observations
+    (``in_keys`` order) and ``noise`` ``[B, draws, horizon, A]`` to the raw executed actions
+    ``[B, n_action_steps, A]``, the policy's forward with its random draws made an input. Its
+    graph (:func:`export_chain`) is :class:`ChainStart`, one :class:`DenoiseStep` per timestep
+    and :class:`ChainEnd`, each traced once."""
 
-    Shares the actor's score network; ``sampler="ddpm"`` takes every timestep (``steps`` must be
-    None or ``num_steps``), ``"ddim"`` the :func:`ddim_timesteps` of ``steps``.
-    """
-
-    def __init__(
-        self,
-        actor: DiffusionActor,
-        sampler: str = "ddpm",
-        steps: int | None = None,
-        stochastic: bool = True,
-    ) -> None:
+    def __init__(self, policy: DiffusionPolicy) -> None:
         super().__init__()
-        ddpm = actor.module
-        num_steps = ddpm.num_steps
-        if sampler not in SAMPLERS:
-            raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
-        if sampler == "ddpm" and steps not in (None, num_steps):
-            raise ValueError(
-                f"sampler='ddpm' runs every one of the actor's {num_steps} steps (TorchRL's "
-                f"DiffusionActor skips none), got steps={steps}: use sampler='ddim'"
-            )
-        self.score_network = ddpm.score_network
-        self.action_dim = ddpm.action_dim
-        self.num_steps = num_steps
-        self.sampler = sampler
-        self.stochastic = stochastic
-        betas, alphas, alpha_bars = ddpm.betas, ddpm.alphas, ddpm.alphas_cumprod  # [N]
-        # Each step: x <- scale * (x - noise_scale * eps) (+ sigma * noise for DDPM at t > 0).
-        if sampler == "ddpm":
-            self.timesteps = list(reversed(range(num_steps)))
-            t = torch.tensor(self.timesteps)
-            scale = 1.0 / alphas[t].sqrt()
-            noise_scale = betas[t] / (1.0 - alpha_bars[t]).sqrt()
-            sigma = betas[t].sqrt()
-        else:
-            self.timesteps = ddim_timesteps(num_steps, steps or num_steps)
-            t = torch.tensor(self.timesteps)
-            alpha_bar = alpha_bars[t]
-            previous = torch.cat([alpha_bars[t[1:]], alpha_bars.new_ones(1)])  # alpha_bar(t')
-            # x <- sqrt(a') x0 + sqrt(1 - a') eps, with x0 = (x - sqrt(1 - a) eps) / sqrt(a)
-            scale = (previous / alpha_bar).sqrt()
-            noise_scale = (1.0 - alpha_bar).sqrt() - (1.0 - previous).sqrt() / scale
-            sigma = torch.zeros_like(scale)
-        self.register_buffer("scale", scale.clone(), persistent=False)  # [steps]
-        self.register_buffer("noise_scale", noise_scale.clone(), persistent=False)
-        self.register_buffer("sigma", sigma.clone(), persistent=False)
+        self.policy = policy
+        self.sampler, self.timesteps = policy.acting_chain()
+        self.start, self.step, self.end = ChainStart(policy), DenoiseStep(policy), ChainEnd(policy)
 
     @property
-    def steps(self) -> int:
-        return len(self.timesteps)
+    def draws(self) -> int:
+        """Noise tensors the chain reads: the initial latent, plus DDPM's one per step ``t > 0``."""
+        return sum(1 for t in self.timesteps if t) + 1 if self.sampler == "ddpm" else 1
 
-    @property
-    def noise_steps(self) -> int:
-        """Noise vectors the chain reads: the initial latent, plus DDPM's one per step ``t > 0``."""
-        if not self.stochastic:
-            return 0
-        return self.steps if self.sampler == "ddpm" else 1
-
-    def forward(self, observation: Tensor, noise: Tensor | None = None) -> Tensor:
-        if self.stochastic:
-            x = noise[:, 0]  # [B, D]
-        else:
-            x = observation.new_zeros(observation.shape[0], self.action_dim)  # [B, D]
+    def steps(self) -> list[tuple[int, Tensor, int | None]]:
+        """Per reverse step: its timestep, its coefficients and the draw of its fresh noise
+        (``None``: none, the posterior mean or DDIM)."""
+        schedule, out, draw = self.policy.schedule, [], 1
         for i, t in enumerate(self.timesteps):
-            step = torch.full_like(observation[:, :1], float(t))  # [B, 1]
-            eps = self.score_network(torch.cat([x, observation, step], dim=-1))  # [B, D]
-            x = self.scale[i] * (x - self.noise_scale[i] * eps)
-            if self.stochastic and self.sampler == "ddpm" and t > 0:
-                x = x + self.sigma[i] * noise[:, i + 1]
-        return x
+            previous = self.timesteps[i + 1] if i + 1 < len(self.timesteps) else -1
+            fresh = None
+            if self.sampler == "ddpm" and t:
+                fresh, draw = draw, draw + 1
+            out.append((t, schedule.step_coefficients(self.sampler, t, previous), fresh))
+        return out
+
+    def forward(self, *inputs: Tensor) -> Tensor:
+        *observations, noise = inputs
+        cond = self.start(*observations)  # [B, G]
+        x = noise[:, 0]  # [B, horizon, A]
+        for t, coefficients, draw in self.steps():
+            fresh = x if draw is None else noise[:, draw]  # DDIM's and t = 0's weigh 0
+            x = self.step(x, cond, torch.tensor(t), coefficients, fresh)
+        return self.end(x)
 
 
 def chain_metadata(chain: DenoisingChain) -> dict[str, Any]:
-    """The facts a chain's graph carries (``metadata_props``)."""
+    """The facts a chain's graph carries (``metadata_props``): ``noise`` tells
+    :class:`~rcp_modules.deploy.onnx_policy.OnnxPolicy` which input it draws itself."""
+    config = chain.policy.config
     return {
-        "policy": "diffusion",
+        "policy": "dp",
         "sampler": chain.sampler,
-        "steps": chain.steps,
+        "steps": len(chain.timesteps),
         "timesteps": chain.timesteps,
-        "num_train_steps": chain.num_steps,
-        "stochastic": chain.stochastic,
-        "noise_steps": chain.noise_steps,
-        "action_dim": chain.action_dim,
+        "num_train_steps": config.train_timesteps,
+        "horizon": config.horizon,
+        "n_obs_steps": config.n_obs_steps,
+        "n_action_steps": config.n_action_steps,
+        "action_dim": chain.policy.action_dim,
+        "output_timesteps": list(range(config.n_action_steps)),
+        "noise": {"input": NOISE_INPUT, "draws": chain.draws},
     }
 
 
-def chain_inputs(chain: DenoisingChain, observation: Tensor) -> tuple[Tensor, ...]:
-    """``(observation, noise)`` for ``observation`` ``[B, O]`` with fresh standard-normal noise
-    (``(observation,)`` for a deterministic chain)."""
-    if not chain.noise_steps:
-        return (observation,)
-    noise = torch.randn(observation.shape[0], chain.noise_steps, chain.action_dim)
-    return observation, noise
+def export_chain(policy: DiffusionPolicy, path: str | os.PathLike) -> Path:
+    """Write ``policy``'s acting chain (put in eval mode) to ``path``: inputs named after the
+    observation keys (``flat_name``) and ``noise``, output the raw ``action_chunk``
+    ``[B, n_action_steps, A]``. The three parts are traced once each and the steps unrolled
+    in ONNX (:class:`~rcp_modules.deploy.onnx_compose.GraphAssembly`)."""
+    import onnx
+
+    chain = DenoisingChain(policy.eval())
+    config, names = policy.config, [flat_name(key) for key in policy.in_keys]
+    observations = random_observations(policy, 2)
+    with torch.no_grad():
+        cond = chain.start(*observations)
+    x = torch.randn(2, config.horizon, policy.action_dim)
+    t, coefficients, _ = chain.steps()[0]
+    with tempfile.TemporaryDirectory() as tmp:
+        parts = {
+            "start": (chain.start, observations, names, "cond", ()),
+            "step": (
+                chain.step,
+                [
+                    x,
+                    cond,
+                    torch.tensor(t),
+                    coefficients,
+                    torch.randn_like(x),
+                ],  # not x: traced as one
+                ["x", "cond", "t", "coefficients", "fresh"],
+                "x_next",
+                (2, 3),
+            ),
+            "end": (chain.end, [x], ["x"], flat_name(ACTION_CHUNK), ()),
+        }
+        graphs = {
+            name: onnx.load(
+                export_graph(
+                    module,
+                    example,
+                    Path(tmp) / f"{name}.onnx",
+                    inputs,
+                    output,
+                    static_inputs=static,
+                )
+            )
+            for name, (module, example, inputs, output, static) in parts.items()
+        }
+    return save_checked(unrolled(chain, graphs), path, chain_metadata(chain))
 
 
-def export_diffusion(chain: DenoisingChain, obs_dim: int, path: str | os.PathLike) -> Path:
-    """Write ``chain`` to ``path``: inputs ``observation`` ``[B, obs_dim]`` and (when stochastic)
-    ``noise`` ``[B, noise_steps, D]``, output ``action`` ``[B, D]``. Unrolling takes about 0.4 s
-    of export per step."""
-    example = chain_inputs(chain, torch.randn(2, obs_dim))
-    names = [OBSERVATION_INPUT, NOISE_INPUT][: len(example)]
-    return export_graph(chain, example, path, names, ACTION_OUTPUT, chain_metadata(chain))
+def unrolled(chain: DenoisingChain, graphs: dict[str, Any]) -> Any:
+    """The chain's graph from its parts' graphs (``start``, ``step``, ``end``)."""
+    from onnx import TensorProto, helper
+
+    config, action_dim = chain.policy.config, chain.policy.action_dim
+    graph = GraphAssembly()
+    observations = [graph.add_input(value) for value in graphs["start"].graph.input]
+    noise = graph.add_input(
+        helper.make_tensor_value_info(
+            NOISE_INPUT, TensorProto.FLOAT, [BATCH_AXIS, chain.draws, config.horizon, action_dim]
+        )
+    )
+
+    def draw(index: int) -> str:
+        at = graph.constant(f"draw{index}", np.array(index, dtype=np.int64))
+        return graph.node("Gather", [noise, at], f"noise{index}", axis=1)  # [B, horizon, A]
+
+    (cond,) = graph.inline(graphs["start"], observations, "start/", "start/")
+    x = draw(0)
+    for i, (t, coefficients, fresh) in enumerate(chain.steps()):
+        bindings = [
+            x,
+            cond,
+            graph.constant(f"t{i}", np.array(t, dtype=np.int64)),
+            graph.constant(f"coefficients{i}", coefficients.numpy()),
+            x if fresh is None else draw(fresh),
+        ]
+        (x,) = graph.inline(graphs["step"], bindings, f"step{i}/", "step/")
+    (action,) = graph.inline(graphs["end"], [x], "end/", "end/")
+    output = onnx_output(graphs["end"], action)
+    return graph.model([output])
+
+
+def onnx_output(part: Any, name: str) -> Any:
+    """``part``'s only output, renamed ``name``."""
+    from onnx import ValueInfoProto
+
+    value = ValueInfoProto()
+    value.CopyFrom(part.graph.output[0])
+    value.name = name
+    return value
+
+
+def chain_errors(
+    policy: DiffusionPolicy,
+    run_onnx: RunOnnx,
+    observations: Sequence[Tensor],
+    batch: int,
+    seed: int = 0,
+) -> np.ndarray:
+    """|onnxruntime - eager| of the executed actions ``[N, n_action_steps, A]``, each batch of
+    ``batch`` run by the eager policy and by the graph from the same seed (the same draws)."""
+    config, draws = policy.config, DenoisingChain(policy).draws
+    errors = []
+    for i in range(0, observations[0].shape[0], batch):
+        inputs = [x[i : i + batch] for x in observations]
+        torch.manual_seed(seed + i)
+        with torch.inference_mode():
+            expected = policy(*inputs).numpy()  # [b, n_action_steps, A]
+        torch.manual_seed(seed + i)
+        noise = draw_noise(draws, (inputs[0].shape[0], config.horizon, policy.action_dim))
+        errors.append(np.abs(run_onnx(*(x.numpy() for x in inputs), noise.numpy()) - expected))
+    return np.concatenate(errors)
+
+
+def chain_latency(policy: DiffusionPolicy, runtime: Any, calls: int) -> dict[str, Any]:
+    """Median ms per chunk at batch 1 of the eager policy and its graph (``runtime``, an
+    :class:`~rcp_modules.deploy.onnx_policy.OnnxPolicy`), timed in one interleaved run."""
+    inputs = random_observations(policy, 1)
+    arrays = [x.numpy() for x in inputs]
+    draws = DenoisingChain(policy).draws
+    shape = (1, draws, policy.config.horizon, policy.action_dim)
+    rng = np.random.default_rng(0)
+    with torch.inference_mode():
+        timed = interleaved_median_ms(
+            {
+                "torch_eager_ms": lambda: policy(*inputs),
+                "onnxruntime_ms": lambda: runtime.run(
+                    *arrays, rng.standard_normal(shape, dtype=np.float32)
+                ),
+            },
+            calls=calls,
+        )
+    eager, ort = timed["torch_eager_ms"]["median_ms"], timed["onnxruntime_ms"]["median_ms"]
+    return {
+        "torch_eager_ms": eager,
+        "onnxruntime_ms": ort,
+        "speedup": eager / ort,
+        "timed_calls": timed["torch_eager_ms"]["timed_calls"],
+        "torch_threads": torch.get_num_threads(),
+        "onnxruntime_intra_op_threads": runtime.threads,
+        "method": f"{TIMING_PROTOCOL}; torch eager under inference_mode, onnxruntime "
+        "CPUExecutionProvider with every graph optimisation; both in one run",
+        "machine": machine(),
+    }
+
+
+def export_diffusion_for_acting(
+    policy: DiffusionPolicy,
+    path: str | os.PathLike,
+    quantize: str | None = None,
+    tolerance: float = 1e-4,
+    threads: int | None = None,
+    timing_calls: int = 20,
+    observations: int = 16,
+) -> dict[str, Any]:
+    """Export ``policy``'s acting chain for ``eval.backend=onnx``, check it against the eager
+    policy on ``observations`` random observations in batches of 1 and 8 (the same draws; each
+    call runs the whole chain, 100 U-Net calls with DDPM), time both at batch 1, write the record
+    to ``<path without .onnx>.json`` and return it; raises ``ValueError`` beyond ``tolerance``
+    (raw action units), after writing the record."""
+    from rcp_modules.deploy.onnx_policy import OnnxPolicy
+
+    if quantize is not None:
+        raise ValueError(
+            f"eval.quantize={quantize}: Diffusion Policy's graph is exported in fp32 only"
+        )
+    path = export_chain(policy, path)
+    runtime = OnnxPolicy(path, threads)
+    n = observations
+    observations = random_observations(policy, n, torch.Generator().manual_seed(0))
+    by_batch = {b: float(chain_errors(policy, runtime.run, observations, b).max()) for b in (1, 8)}
+    record = {
+        "model": path.name,
+        **chain_metadata(DenoisingChain(policy)),
+        "inputs": runtime.input_descriptions(),
+        "output": {
+            "name": flat_name(ACTION_CHUNK),
+            "shape": [BATCH_AXIS, policy.config.n_action_steps, policy.action_dim],
+            "dtype": "float32",
+        },
+        "max_abs_err": max(by_batch.values()),
+        "parity": {
+            "tolerance": tolerance,
+            "units": "raw action",
+            "against": "PyTorch eager (fp32), the same noise draws",
+            "sources": {"random": {"n": n, "max_abs_err_by_batch": by_batch}},
+        },
+        "opset": OPSET,
+        "exporter": EXPORTER,
+        "torch": torch.__version__,
+    }
+    if timing_calls:
+        record["latency_batch1"] = chain_latency(policy, runtime, timing_calls)
+    write_atomic(path.with_suffix(".json"), json.dumps(record, indent=2))
+    if record["max_abs_err"] > tolerance:
+        raise ValueError(
+            f"{path}: onnxruntime differs from PyTorch by {record['max_abs_err']:.3g} "
+            f"(> {tolerance:g}) in raw action units; see {path.with_suffix('.json')}"
+        )
+    return record

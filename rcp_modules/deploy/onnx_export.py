@@ -20,7 +20,7 @@ import os
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -30,6 +30,10 @@ from rcp_modules.deploy.onnx_policy import METADATA_PREFIX
 from rcp_modules.files import AtomicTarget
 from rcp_modules.keys import ACTION_CHUNK, flat_name
 from rcp_modules.policy.cascade import RecursiveCascadePolicy
+from rcp_modules.policy.normalize import MinMax, ZScore
+
+if TYPE_CHECKING:
+    import onnx
 
 __all__ = [
     "BATCH_AXIS",
@@ -44,6 +48,7 @@ __all__ = [
     "output_timesteps",
     "quantized_path",
     "random_observations",
+    "save_checked",
 ]
 
 OPSET = 23  # the first with the Attention op (MultiHeadAttention exports to one node)
@@ -70,9 +75,10 @@ class FixedDepthCascade(nn.Module):
 def random_observations(
     policy: nn.Module, n: int, generator: torch.Generator | None = None
 ) -> list[Tensor]:
-    """``n`` raw observations per input (``in_keys`` order), drawn around the policy's statistics.
+    """``n`` raw observations per input (``in_keys`` order), drawn around the policy's statistics
+    (normal around a z-score's mean, or its min-max range's centre, one spread wide).
 
-    ``policy``: a ``RecursiveCascadePolicy`` or an ``ACTPolicy`` (``input_shapes()``,
+    ``policy``: a ``RecursiveCascadePolicy`` or a flat-state baseline (``input_shapes()``,
     ``normalizers`` and ``action_normalizer``)."""
     normalizers = policy.normalizers
     inputs = []
@@ -82,10 +88,15 @@ def random_observations(
                 torch.randint(0, 256, (n, *shape), dtype=torch.uint8, generator=generator)
             )
             continue
-        stats = normalizers.get(key, policy.action_normalizer)
-        noise = torch.randn(n, *shape, generator=generator)
-        inputs.append(stats.mean + stats.std * noise)
+        centre, spread = _centre_and_spread(normalizers.get(key, policy.action_normalizer))
+        inputs.append(centre + spread * torch.randn(n, *shape, generator=generator))
     return inputs
+
+
+def _centre_and_spread(normalizer: ZScore | MinMax) -> tuple[Tensor, Tensor]:
+    if isinstance(normalizer, MinMax):
+        return normalizer.low + normalizer.span / 2, normalizer.span / 2
+    return normalizer.mean, normalizer.std
 
 
 def output_timesteps(policy: RecursiveCascadePolicy, depth: int) -> list[int]:
@@ -106,10 +117,10 @@ def graph_metadata(policy: RecursiveCascadePolicy, depth: int) -> dict[str, Any]
     }
 
 
-def _batch_axes(module: nn.Module, n_inputs: int, batch) -> tuple:
-    """``dynamic_shapes`` with axis 0 of each input as ``batch``, for ``forward(*inputs)`` or
-    ``forward(a, b, ...)``."""
-    axes = tuple({0: batch} for _ in range(n_inputs))
+def _batch_axes(module: nn.Module, n_inputs: int, batch, static: Sequence[int] = ()) -> tuple:
+    """``dynamic_shapes`` with axis 0 of each input as ``batch`` (but the ``static`` ones), for
+    ``forward(*inputs)`` or ``forward(a, b, ...)``."""
+    axes = tuple(None if i in static else {0: batch} for i in range(n_inputs))
     parameters = inspect.signature(module.forward).parameters.values()
     varargs = any(p.kind is inspect.Parameter.VAR_POSITIONAL for p in parameters)
     return (axes,) if varargs else axes
@@ -122,17 +133,14 @@ def export_graph(
     input_names: Sequence[str],
     output_name: str,
     metadata: dict[str, Any] | None = None,
+    static_inputs: Sequence[int] = (),
 ) -> Path:
     """Write ``module`` (put in eval mode) called on ``example`` to ``path`` as one checked graph.
 
-    Every input's first axis is the dynamic batch axis; ``example`` should hold a batch of 2
-    (``torch.export`` specialises 0 and 1). ``metadata`` lands in ``metadata_props`` under the
-    ``rcp.`` prefix, JSON-encoded.
+    Every input's first axis is the dynamic batch axis, but those of the inputs at the positions
+    ``static_inputs``; ``example`` should hold a batch of 2 (``torch.export`` specialises 0 and
+    1). ``metadata`` lands in ``metadata_props`` under the ``rcp.`` prefix, JSON-encoded.
     """
-    import onnx
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     batch = torch.export.Dim(BATCH_AXIS, min=1, max=65536)
     logging.getLogger("onnx_ir").setLevel(logging.WARNING)  # per-initializer INFO lines
     with (
@@ -147,12 +155,23 @@ def export_graph(
             dynamo=True,
             input_names=list(input_names),
             output_names=[output_name],
-            dynamic_shapes=_batch_axes(module, len(input_names), batch),
+            dynamic_shapes=_batch_axes(module, len(input_names), batch, static_inputs),
             opset_version=OPSET,
             external_data=False,
             verbose=False,
         )
-    model = program.model_proto
+    return save_checked(program.model_proto, path, metadata)
+
+
+def save_checked(
+    model: onnx.ModelProto, path: str | os.PathLike, metadata: dict[str, Any] | None = None
+) -> Path:
+    """Write ``model`` to ``path`` (atomically) with ``metadata`` in ``metadata_props`` (the
+    ``rcp.`` prefix, JSON values), after ``onnx.checker``'s full check."""
+    import onnx
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     for key, value in (metadata or {}).items():
         entry = model.metadata_props.add()
         entry.key, entry.value = METADATA_PREFIX + key, json.dumps(value)

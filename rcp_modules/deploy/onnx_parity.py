@@ -28,6 +28,7 @@ from rcp_modules.policy.cascade import RecursiveCascadePolicy
 __all__ = [
     "chunk_errors",
     "export_and_check",
+    "export_for_acting",
     "latency_entries",
     "max_abs_error",
     "median_ms",
@@ -249,3 +250,17 @@ def export_and_check(
         records["onnxruntime_int8"], runtimes["onnxruntime_int8"].path, quantized_tolerance
     )
     return records["onnxruntime_int8"]
+
+
+def export_for_acting(
+    policy: RecursiveCascadePolicy, path: str | os.PathLike, quantize: str | None = None
+) -> dict[str, Any]:
+    """``eval.backend=onnx``'s graph of a cascade: the full depth, checked on 100 random
+    observations and timed (:func:`export_and_check`); the record of the graph that acts."""
+    return export_and_check(
+        policy,
+        path,
+        policy.config.depth,
+        {"random": random_observations(policy, 100)},
+        quantize=quantize,
+    )

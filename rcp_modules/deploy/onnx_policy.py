@@ -1,4 +1,5 @@
-"""An exported cascade (``export/to_onnx.py``) as a TorchRL actor running on ONNX Runtime."""
+"""An exported policy (a cascade from ``export/to_onnx.py``, ACT's chunk, Diffusion Policy's
+denoising chain) as a TorchRL actor running on ONNX Runtime."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 
+from rcp_modules.baselines.diffusion_schedule import draw_noise
 from rcp_modules.keys import ACTION_CHUNK, key_name, nested_key
 from rcp_modules.policy.validation import check_batch, check_input, missing_keys_error
 
@@ -40,7 +42,9 @@ class OnnxPolicy(TensorDictModuleBase):
     Same keys as :class:`~rcp_modules.policy.cascade.CascadeActor`, so the executors
     (:class:`~rcp_modules.policy.execution.TemporalEnsembleActor`, ``chunk_executor``) wrap it alike.
     Inputs of the wrong shape or dtype raise ``ValueError`` naming the key; any leading batch
-    shape is flattened into the graph's batch axis and restored on the output.
+    shape is flattened into the graph's batch axis and restored on the output. A graph whose
+    metadata names a ``noise`` input (Diffusion Policy's chain) gets it drawn from torch's
+    generator on each call, as the eager policy draws it; it is not one of the ``in_keys``.
     """
 
     def __init__(
@@ -63,21 +67,25 @@ class OnnxPolicy(TensorDictModuleBase):
             raise ValueError(f"{path}: not a loadable ONNX model ({error})") from error
         self.path = path
         self.threads = threads or torch.get_num_threads()
-        inputs = self.session.get_inputs()
-        self._names = [i.name for i in inputs]
-        self.in_keys = [nested_key(name) for name in self._names]
-        self.out_keys = [out_key]
-        self.input_shapes = {}
-        for key, spec in zip(self.in_keys, inputs, strict=True):
-            if spec.type not in ONNX_DTYPES:
-                raise ValueError(f"{path}: input {spec.name} has unsupported type {spec.type}")
-            self.input_shapes[key] = (tuple(spec.shape[1:]), ONNX_DTYPES[spec.type])
         meta = self.session.get_modelmeta().custom_metadata_map
         self.metadata: dict[str, Any] = {
             k.removeprefix(METADATA_PREFIX): json.loads(v)
             for k, v in meta.items()
             if k.startswith(METADATA_PREFIX)
         }
+        inputs = self.session.get_inputs()
+        self._names = [i.name for i in inputs]
+        noise = self.metadata.get("noise", {}).get("input")
+        self.noise_shape = next((tuple(i.shape[1:]) for i in inputs if i.name == noise), None)
+        """``[draws, ...]`` of the noise input the policy draws itself; ``None``: none."""
+        observed = [i for i in inputs if i.name != noise]
+        self.in_keys = [nested_key(i.name) for i in observed]
+        self.out_keys = [out_key]
+        self.input_shapes = {}
+        for key, spec in zip(self.in_keys, observed, strict=True):
+            if spec.type not in ONNX_DTYPES:
+                raise ValueError(f"{path}: input {spec.name} has unsupported type {spec.type}")
+            self.input_shapes[key] = (tuple(spec.shape[1:]), ONNX_DTYPES[spec.type])
 
     @property
     def horizon(self) -> int:
@@ -100,13 +108,14 @@ class OnnxPolicy(TensorDictModuleBase):
             {
                 "name": spec.name,
                 "shape": list(spec.shape),
-                "dtype": str(self.input_shapes[key][1]).removeprefix("torch."),
+                "dtype": str(ONNX_DTYPES[spec.type]).removeprefix("torch."),
             }
-            for key, spec in zip(self.in_keys, self.session.get_inputs(), strict=True)
+            for spec in self.session.get_inputs()
         ]
 
     def run(self, *arrays: np.ndarray) -> np.ndarray:
-        """The chunk ``[B, H, A]`` for numpy inputs ``[B, ...]`` ordered as ``in_keys``."""
+        """The chunk ``[B, H, A]`` for numpy inputs ``[B, ...]`` ordered as ``in_keys``, then the
+        noise where the graph has a noise input."""
         if len(arrays) != len(self._names):
             raise ValueError(
                 f"expected {len(self._names)} inputs {self.in_keys}, got {len(arrays)}"
@@ -133,6 +142,9 @@ class OnnxPolicy(TensorDictModuleBase):
             x.detach().cpu().reshape(-1, *self.input_shapes[key][0]).numpy()
             for key, x in zip(self.in_keys, inputs, strict=True)
         ]
+        if self.noise_shape is not None:
+            draws, *shape = self.noise_shape
+            arrays.append(draw_noise(draws, (arrays[0].shape[0], *shape)).numpy())
         chunk = torch.from_numpy(self.run(*arrays))  # [B, H, A]
         device = inputs[0].device
         tensordict.set(self.out_keys[0], chunk.reshape(*batch, *chunk.shape[1:]).to(device))

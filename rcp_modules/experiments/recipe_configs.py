@@ -12,7 +12,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from rcp_modules.baselines.registry import family
 from rcp_modules.train.acting import ensemble_decay, evaluation_settings
-from rcp_modules.train.run_config import model_config, resolved_architecture, training_settings
+from rcp_modules.train.run_config import executed_steps, resolved_architecture, training_settings
 
 __all__ = ["RecipeConfigs", "changed_settings"]
 
@@ -37,7 +37,7 @@ class RecipeConfigs:
         ``eval`` config with the decay resolved for the run's chunk length (``eval.decay=null``)."""
         cfg = self.compose(policy, overrides)
         settings = evaluation_settings(cfg.eval)
-        return {**settings, "decay": ensemble_decay(settings["decay"], model_config(cfg).horizon)}
+        return {**settings, "decay": ensemble_decay(settings["decay"], executed_steps(cfg))}
 
     def training_for(self, policy: str, overrides: Sequence[str] = ()) -> dict[str, Any]:
         """What the recipe of ``policy`` run with ``overrides`` trains with, as it records it

@@ -53,14 +53,19 @@ class PolicyFamily:
     """``recipes/<recipe>.py`` trains it, with the hydra config ``recipes/config/<recipe>.yaml``."""
     horizon_field: str = "horizon"
     """The config field ``model.horizon`` sets (actions per chunk)."""
+    executed_field: str | None = None
+    """The config field holding the actions each call executes, where that is not the whole
+    chunk (Diffusion Policy's ``n_action_steps``); ``None``: ``horizon_field``."""
     cameras: bool = True
     """Whether it takes camera observations."""
     anchor_as_state: bool = False
     """Whether it reads the anchor as one more low-dimensional input (RCP reads it on its own)."""
     acting_options: tuple[str, ...] = ()
     """``eval.*`` options it honours, set as attributes of the policy before it acts or exports."""
-    onnx_backend: bool = False
-    """Whether ``eval.backend=onnx`` exports it (:func:`rcp_modules.deploy.onnx_parity.export_and_check`)."""
+    onnx_export: str | None = None
+    """Dotted path of its export for ``eval.backend=onnx``, ``(policy, path, quantize) -> record``
+    (the graph at ``path``, checked against eager); named, not imported, since deployment code
+    builds on the models. ``None``: no ONNX backend."""
     run_defaults: Callable[[Mapping[str, Any], Mapping[str, Any]], dict[str, Any]] | None = None
     """``(env group, obs group) -> config fields`` (plain mappings) that a task or an observation
     set chooses for it; ``model.overrides`` win over them."""
@@ -75,17 +80,30 @@ class PolicyFamily:
         """How many steps of observations a policy of this family with ``config`` reads."""
         return int(getattr(config, self.history_field)) if self.history_field else 1
 
+    @property
+    def onnx_backend(self) -> bool:
+        """Whether ``eval.backend=onnx`` exports it."""
+        return self.onnx_export is not None
+
+    def executed_steps(self, config: Any) -> int:
+        """How many consecutive actions a policy of this family with ``config`` gives per call,
+        what the executors step through and ensemble over."""
+        return int(getattr(config, self.executed_field or self.horizon_field))
+
     def __post_init__(self) -> None:
         if getattr(self.config_class, "policy", None) != self.name:
             raise ValueError(
                 f"policy family {self.name!r}: {self.config_class.__name__}.policy must be "
                 f"{self.name!r}, got {getattr(self.config_class, 'policy', None)!r}"
             )
-        if self.horizon_field not in self.config_class.__dataclass_fields__:
-            raise ValueError(
-                f"policy family {self.name!r}: {self.config_class.__name__} has no field "
-                f"{self.horizon_field!r} (horizon_field)"
-            )
+        fields = self.config_class.__dataclass_fields__
+        for role in ("horizon_field", "executed_field", "history_field"):
+            field = getattr(self, role)
+            if field is not None and field not in fields:
+                raise ValueError(
+                    f"policy family {self.name!r}: {self.config_class.__name__} has no field "
+                    f"{field!r} ({role})"
+                )
 
 
 def _rcp_loss(policy: RecursiveCascadePolicy, config: Any) -> RCPLoss:
@@ -122,7 +140,7 @@ RCP = PolicyFamily(
     loss=_rcp_loss,
     recipe="bc_rcp",
     acting_options=("parent_latents",),
-    onnx_backend=True,
+    onnx_export="rcp_modules.deploy.onnx_parity.export_for_acting",
     run_defaults=_rcp_run_defaults,
     check_run=_rcp_check_run,
 )

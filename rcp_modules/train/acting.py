@@ -13,6 +13,7 @@ from typing import Any
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
+from rcp_modules.baselines.diffusion_schedule import SAMPLERS
 from rcp_modules.baselines.registry import FAMILIES, family, family_of
 from rcp_modules.deploy.quantize import QUANTIZATIONS
 from rcp_modules.policy.execution import TemporalEnsembleActor, chunk_executor
@@ -118,6 +119,8 @@ class EvalConfig:
     backend: str = "torch"
     quantize: str | None = None  # with backend onnx: act with the int8 graph
     parent_latents: bool = True  # RCP: False gives every level the null latent (segment_ratio=1.0)
+    sampler: str | None = None  # DP: ddpm | ddim from the same weights; None: the model's
+    inference_steps: int | None = None  # DP with ddim: denoising steps; None: the model's
     reward_shaping: bool = False  # robosuite's shaped reward: each episode's maximum, its stage
 
     def __post_init__(self) -> None:
@@ -141,6 +144,17 @@ class EvalConfig:
             raise ValueError(f"eval.execution must be one of {EXECUTIONS}, got {self.execution!r}")
         if self.decay is not None and self.decay < 0:
             raise ValueError(f"eval.decay must be null or >= 0, got {self.decay}")
+        if self.sampler is not None and self.sampler not in SAMPLERS:
+            raise ValueError(
+                f"eval.sampler must be null or one of {SAMPLERS}, got {self.sampler!r}"
+            )
+        if self.inference_steps is not None and (
+            self.inference_steps < 1 or self.sampler == "ddpm"
+        ):
+            raise ValueError(
+                f"eval.inference_steps={self.inference_steps}: must be >= 1, with a DDIM chain "
+                "(eval.sampler=ddim or a model trained to act with DDIM); DDPM runs every timestep"
+            )
 
     @property
     def seeds(self) -> list[int]:
@@ -153,7 +167,12 @@ class EvalConfig:
 
 EVALUATION_SETTINGS = ("execution", "decay", "replan_every")
 """The eval.* fields that decide how a checkpoint acts, beside its seeds and episodes."""
-EVALUATION_OPTIONS = {"parent_latents": True, "reward_shaping": False}
+EVALUATION_OPTIONS = {
+    "parent_latents": True,
+    "sampler": None,
+    "inference_steps": None,
+    "reward_shaping": False,
+}
 """Later eval.* fields that decide how a checkpoint acts or what its episodes record, with their
 defaults: recorded only when set otherwise, so a record written before a field existed reads as
 evaluated with its default."""
@@ -169,7 +188,7 @@ def evaluation_settings(config: EvalConfig | Any) -> dict:
     return settings
 
 
-ACTING_OPTIONS = {"parent_latents": True}
+ACTING_OPTIONS = {"parent_latents": True, "sampler": None, "inference_steps": None}
 """The ``eval.*`` options that only some policy families honour
 (:attr:`~rcp_modules.policy.family.PolicyFamily.acting_options`), with their defaults: any other
 value for a family that lacks the option raises."""

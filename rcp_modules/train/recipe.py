@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from hydra.utils import get_method
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 from torch import nn
@@ -23,8 +24,7 @@ from rcp_modules.baselines.registry import FAMILIES
 from rcp_modules.data.buffer import load_observations, load_windows, make_replay_buffer
 from rcp_modules.data.collect import CollectConfig, collect
 from rcp_modules.data.robomimic import demo_names
-from rcp_modules.deploy.onnx_export import quantized_path, random_observations
-from rcp_modules.deploy.onnx_parity import export_and_check
+from rcp_modules.deploy.onnx_export import quantized_path
 from rcp_modules.files import write_atomic
 from rcp_modules.keys import ANCHOR_NAME
 from rcp_modules.policy.family import PolicyFamily
@@ -223,13 +223,7 @@ def export_for_evaluation(
         return None, None
     onnx_path, export = out_dir / "policy.onnx", None
     if dist.is_main:
-        export = export_and_check(
-            policy,
-            onnx_path,
-            policy.config.depth,
-            {"random": random_observations(policy, 100)},
-            quantize=evaluation.quantize,
-        )
+        export = get_method(plan.family.onnx_export)(policy, onnx_path, evaluation.quantize)
     if evaluation.quantize:
         onnx_path = quantized_path(onnx_path, evaluation.quantize)
     dist.barrier()

@@ -27,6 +27,7 @@ __all__ = [
     "demo_file",
     "env_kwargs",
     "eval_config",
+    "executed_steps",
     "fast_render",
     "model_config",
     "policy_family",
@@ -113,7 +114,13 @@ def eval_config(cfg: DictConfig) -> EvalConfig:
     options["workers"] = workers(cfg, options.get("workers"), options["episodes"])
     fields = EvalConfig.__dataclass_fields__
     config = EvalConfig(**{k: v for k, v in options.items() if k in fields and v is not None})
-    return replace(config, decay=config.decay_for(model_config(cfg).horizon))
+    return replace(config, decay=config.decay_for(executed_steps(cfg)))
+
+
+def executed_steps(cfg: DictConfig) -> int:
+    """Consecutive actions per call of the run's policy (its family's
+    :meth:`~rcp_modules.policy.family.PolicyFamily.executed_steps`): what ensembling decays over."""
+    return policy_family(cfg).executed_steps(model_config(cfg))
 
 
 def fast_render(cfg: DictConfig) -> bool:

@@ -19,7 +19,7 @@ from typing import Any
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import nn
-from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+from torch.optim.swa_utils import AveragedModel
 from torchrl.data import TensorDictReplayBuffer
 from tqdm import tqdm
 
@@ -34,6 +34,7 @@ __all__ = [
     "Trainer",
     "check_backbone",
     "cosine_with_warmup",
+    "ema_update",
     "make_optimizer",
     "total_loss",
 ]
@@ -60,6 +61,9 @@ class TrainConfig:
     level_weights: list[float] | None = None
     segments_per_sample: int = 1
     ema_decay: float | None = None  # an exponential moving average of the weights acts and is saved
+    ema_power: float | None = (
+        None  # warm-up (Chi et al.): update n decays by min(ema_decay, 1 - n**-power)
+    )
     val_every: int = 500
     val_batches: int = 8
     ckpt_every: int = 100
@@ -85,6 +89,10 @@ class TrainConfig:
             raise ValueError(f"train.backbone_weights={self.backbone_weights}: no such file")
         if self.ema_decay is not None and not 0.0 < self.ema_decay < 1.0:
             raise ValueError(f"train.ema_decay must be in (0, 1) or null, got {self.ema_decay}")
+        if self.ema_power is not None and (self.ema_decay is None or self.ema_power <= 0):
+            raise ValueError(
+                f"train.ema_power={self.ema_power}: must be > 0, with train.ema_decay set"
+            )
         if self.warmup_steps < 0 or self.grad_clip <= 0 or self.weight_decay < 0:
             raise ValueError(
                 "train.warmup_steps and train.weight_decay must be >= 0, train.grad_clip > 0"
@@ -151,6 +159,23 @@ class LossOutputs(nn.Module):
         return dict(self.loss(tensordict).items())
 
 
+def ema_update(decay: float, power: float | None = None) -> Callable:
+    """``AveragedModel``'s ``multi_avg_fn``: each update moves the average ``1 - d`` of the way to
+    the weights, ``d = decay``; with ``power``, Chi et al.'s warm-up ``d = min(decay, 1 - n**-power)``
+    at the ``n``-th update after the first copy (0 at the first: the average starts short)."""
+
+    @torch.no_grad()
+    def update(averaged: list[torch.Tensor], current: list[torch.Tensor], n_averaged) -> None:
+        d = decay if power is None else min(decay, 1.0 - float(n_averaged) ** -power)
+        if averaged[0].is_floating_point() or averaged[0].is_complex():  # one dtype per call
+            torch._foreach_lerp_(averaged, current, 1.0 - d)
+            return
+        for mean, value in zip(averaged, current, strict=True):  # as get_ema_multi_avg_fn
+            mean.copy_(mean * d + value * (1.0 - d))
+
+    return update
+
+
 class Trainer:
     """Owns the model, loss, optimiser and schedule; ``fit`` runs to ``config.steps``.
 
@@ -198,7 +223,9 @@ class Trainer:
         self.validation_loss = self.loss
         if config.ema_decay is not None:
             self.ema = AveragedModel(
-                self.policy, multi_avg_fn=get_ema_multi_avg_fn(config.ema_decay), use_buffers=True
+                self.policy,
+                multi_avg_fn=ema_update(config.ema_decay, config.ema_power),
+                use_buffers=True,
             )
             self.validation_loss = make_loss(self.ema.module, config).to(self.device)
         self.optimizer = make_optimizer(self.policy, config)

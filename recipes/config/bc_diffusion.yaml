@@ -9,7 +9,10 @@ train:                # Chi et al.'s defaults, the start of DP's tuning (docs/re
   lr: 1.0e-4
   weight_decay: 1.0e-6
   betas: [0.95, 0.999]
-  ema_decay: 0.999    # Chi et al. act with a moving average of the weights (theirs warms up to 0.9999)
+  ema_decay: 0.9999   # Chi et al.'s moving average of the weights, which acts: at most 0.9999,
+  ema_power: 0.75     # warmed up as 1 - n**-0.75 at update n (0.9975 at n = 3000)
 
 eval:
   execution: open_loop  # DP's own: the 8 actions from the current step of each 16-step chunk, then a new one
+  sampler: null         # null: the model's (DDPM over its 100 timesteps) | ddpm | ddim, from the same weights
+  inference_steps: null # with ddim: denoising steps (Chi et al. deploy with 10); null: every timestep

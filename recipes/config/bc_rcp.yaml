@@ -38,6 +38,7 @@ train:               # state's schedule; train/<obs>.yaml changes it for obs=<ob
   level_weights: null # default 1/L per level
   segments_per_sample: 1
   ema_decay: null     # e.g. 0.999: act with (and save) a moving average of the weights
+  ema_power: null     # with ema_decay: warm it up as Chi et al., min(ema_decay, 1 - n**-power) at update n
   val_every: 500
   val_batches: 8
   ckpt_every: 100    # a slow run (one thread beside others) loses at most this many steps when killed
