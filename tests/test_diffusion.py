@@ -232,6 +232,7 @@ def test_it_acts_in_the_env_on_the_observation_history_its_windows_were_built_wi
 def test_it_acts_through_onnxruntime_as_in_torch(tmp_path):
     """``eval.backend=onnx``: the unrolled chain acts, drawing its noise as eager does, so from
     the same torch seed the episode is the same."""
+    import json
     from dataclasses import replace
 
     from rcp_modules.deploy.diffusion_export import export_diffusion_for_acting
@@ -244,6 +245,7 @@ def test_it_acts_through_onnxruntime_as_in_torch(tmp_path):
     policy = spec.build().eval()
     record = export_diffusion_for_acting(policy, tmp_path / "policy.onnx", timing_calls=0)
     assert record["sampler"] == "ddpm" and record["max_abs_err"] <= 1e-4
+    assert json.loads((tmp_path / "policy.json").read_text()) == record  # the record beside it
     kwargs = {"task": "Lift", "horizon": 12}
     torch_eval = EvalConfig(episodes=1, execution="open_loop", reward_shaping=True)
     results = []

@@ -55,6 +55,16 @@ def tiny_policy(sampler: str = "ddpm", steps: int | None = None) -> DiffusionPol
     return policy.eval()
 
 
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    """Each chain's graph, exported once for the tests that read it: ``sampler -> path``."""
+    folder = tmp_path_factory.mktemp("chains")
+    return {
+        sampler: export_chain(tiny_policy(sampler, steps), folder / f"{sampler}.onnx")
+        for sampler, steps in CHAINS
+    }
+
+
 def eager(policy: DiffusionPolicy, inputs: list[torch.Tensor], seed: int) -> torch.Tensor:
     torch.manual_seed(seed)
     with torch.no_grad():
@@ -74,10 +84,10 @@ def test_the_chain_is_the_policys_forward_with_its_draws_as_an_input(sampler, st
 
 
 @pytest.mark.parametrize(("sampler", "steps"), CHAINS)
-def test_the_unrolled_graph_matches_eager_and_draws_its_own_noise(sampler, steps, tmp_path):
+def test_the_unrolled_graph_matches_eager_and_draws_its_own_noise(sampler, steps, exported):
     policy = tiny_policy(sampler, steps)
     chain = DenoisingChain(policy)
-    runtime = OnnxPolicy(export_chain(policy, tmp_path / "chain.onnx"), threads=1)
+    runtime = OnnxPolicy(exported[sampler], threads=1)
     assert runtime.in_keys == policy.in_keys  # the noise input is drawn, not read
     assert runtime.noise_shape == (chain.draws, 8, ACTION_DIM)
     assert runtime.action_horizon == 4 and runtime.metadata["sampler"] == sampler
@@ -97,9 +107,9 @@ def test_the_unrolled_graph_matches_eager_and_draws_its_own_noise(sampler, steps
     torch.testing.assert_close(acted, expected, atol=TOLERANCE, rtol=0)
 
 
-def test_the_steps_share_one_copy_of_the_weights(tmp_path):
+def test_the_steps_share_one_copy_of_the_weights(exported):
     policy = tiny_policy("ddpm")
-    model = onnx.load(export_chain(policy, tmp_path / "chain.onnx"))
+    model = onnx.load(exported["ddpm"])
     weights = sum(p.numel() for p in policy.unet.parameters())
     stored = sum(
         onnx.numpy_helper.to_array(i).size
@@ -110,18 +120,13 @@ def test_the_steps_share_one_copy_of_the_weights(tmp_path):
     assert not any(n.metadata_props for n in model.graph.node)
 
 
-def test_the_acting_export_checks_parity_and_refuses_int8(tmp_path):
-    policy = tiny_policy("ddim", 3)
-    record = export_diffusion_for_acting(policy, tmp_path / "policy.onnx", timing_calls=3)
-    assert record["max_abs_err"] <= TOLERANCE and record["sampler"] == "ddim"
-    assert (tmp_path / "policy.json").is_file()
-    assert record["latency_batch1"]["onnxruntime_ms"] > 0
+def test_the_acting_export_refuses_int8_before_exporting(tmp_path):
     with pytest.raises(ValueError, match="exported in fp32 only"):
-        export_diffusion_for_acting(policy, tmp_path / "int8.onnx", quantize="int8")
+        export_diffusion_for_acting(tiny_policy(), tmp_path / "int8.onnx", quantize="int8")
+    assert not (tmp_path / "int8.onnx").exists()
 
 
-def test_the_assembly_refuses_a_part_bound_to_the_wrong_inputs(tmp_path):
-    policy = tiny_policy("ddim", 3)
-    model = onnx.load(export_chain(policy, tmp_path / "chain.onnx"))
+def test_the_assembly_refuses_a_part_bound_to_the_wrong_inputs(exported):
+    model = onnx.load(exported["ddim"])
     with pytest.raises(ValueError, match="got 1 bindings"):
         GraphAssembly().inline(model, ["x"], "p/", "w/")
