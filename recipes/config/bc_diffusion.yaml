@@ -5,8 +5,8 @@ defaults:
   - override model: dp
   - _self_
 
-train:                # Chi et al.'s defaults, the start of DP's tuning (docs/results/studies/tuning.md)
-  lr: 1.0e-4
+train:                # Chi et al.'s optimiser, but the learning rate (docs/results/studies/tuning.md "Diffusion Policy (Lift)")
+  lr: 1.0e-3          # Chi et al.: 1e-4 for thousands of epochs; 3000 steps here need 1e-3 (98/100 tuning episodes on Lift)
   weight_decay: 1.0e-6
   betas: [0.95, 0.999]
   ema_decay: 0.9999   # Chi et al.'s moving average of the weights, which acts: at most 0.9999,
