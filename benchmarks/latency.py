@@ -176,15 +176,10 @@ def build_dp(horizon: int, sizes: list[str], out_dir: Path) -> tuple[dict[str, R
                 policy, out_dir / f"latency_state_h{horizon}_{model_stem(model)}.onnx"
             )
             noise = (1, graph.draws, horizon, ACTION_DIM)
-            for runtime, runner in (
-                (EAGER, run),
-                (ORT, ort_runner(OnnxPolicy(path), arrays, noise)),
-            ):
-                key = f"{model} | {runtime} | state | {horizon}"
-                runners[key], facts[key] = (
-                    runner,
-                    {**fact, **({"onnx": str(path)} if runtime == ORT else {})},
-                )
+            key = f"{model} | {{}} | state | {horizon}"
+            runners[key.format(EAGER)], facts[key.format(EAGER)] = run, fact
+            runners[key.format(ORT)] = ort_runner(OnnxPolicy(path), arrays, noise)
+            facts[key.format(ORT)] = {**fact, "onnx": str(path)}
     return runners, facts
 
 
@@ -414,17 +409,7 @@ def markdown(results: dict, calls: int, warmup: int, batch_calls: int) -> list[s
         "",
         *(f"- {describe(obs)}" for obs in OBS_SETS),
         "",
-        "| model | runtime | obs | H | ms / chunk | ms / action | Hz / chunk | params | GFLOP/s (share of peak) |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    for key, row in results["rows"].items():
-        model, backend, obs, h = key.split(" | ")
-        rate = f"{row['gflops']:.0f} ({row['gflops'] / peak:.0%})" if "gflops" in row else ""
-        lines.append(
-            f"| {model} | {backend} | {obs} | {h} | {row['median_ms']:.2f} | "
-            f"{row['ms_per_action']:.3f} | {row['hz_per_chunk']:.0f} | {row['params'] / 1e6:.1f} M | {rate} |"
-        )
-    lines += [
+        *rows_table(results["rows"], peak),
         "",
         FLOPS_NOTE,
         "",
@@ -432,18 +417,7 @@ def markdown(results: dict, calls: int, warmup: int, batch_calls: int) -> list[s
         "chunk (where a chunk's time follows its FLOPs, the ms ratio approaches the FLOP ratio):",
         "",
     ]
-    ratios = results["ratios"]
-    labels = ("RCP", "ACT", "obs", "H")
-    names = sorted({k for r in ratios for k in r if k not in labels})
-    lines += [
-        "| RCP | ACT | obs | H | " + " | ".join(names) + " |",
-        "|---|---|---|---|" + "---|" * len(names),
-    ]
-    for r in ratios:
-        cells = [f"{r[n]:.1f}x" if n in r else "" for n in names]
-        lines.append(
-            f"| {r['RCP']} | {r['ACT']} | {r['obs']} | {r['H']} | " + " | ".join(cells) + " |"
-        )
+    lines += ratio_table(results["ratios"])
     lines += [
         "",
         f"Chunks per second, state, H=16, onnxruntime, one observation per parallel env (a "
@@ -530,34 +504,50 @@ def time_dp(
     return rows
 
 
+def rows_table(rows: dict, peak: float) -> list[str]:
+    """One markdown row per timed model: ms per chunk and per action, Hz, params, GFLOP/s."""
+    lines = [
+        "| model | runtime | obs | H | ms / chunk | ms / action | Hz / chunk | params | GFLOP/s (share of peak) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for key, row in rows.items():
+        model, backend, obs, h = key.split(" | ")
+        rate = f"{row['gflops']:.0f} ({row['gflops'] / peak:.0%})" if "gflops" in row else ""
+        lines.append(
+            f"| {model} | {backend} | {obs} | {h} | {row['median_ms']:.2f} | "
+            f"{row['ms_per_action']:.3f} | {row['hz_per_chunk']:.0f} | {row['params'] / 1e6:.1f} M | {rate} |"
+        )
+    return lines
+
+
+def ratio_table(ratios: list[dict]) -> list[str]:
+    """The :func:`ratio_rows` as a markdown table, one column per baseline and runtime."""
+    labels = ("RCP", "ACT", "obs", "H")
+    names = sorted({k for r in ratios for k in r if k not in labels})
+    lines = [
+        "| RCP | ACT | obs | H | " + " | ".join(names) + " |",
+        "|---|---|---|---|" + "---|" * len(names),
+    ]
+    for r in ratios:
+        cells = [f"{r[n]:.1f}x" if n in r else "" for n in names]
+        lines.append(
+            f"| {r['RCP']} | {r['ACT']} | {r['obs']} | {r['H']} | " + " | ".join(cells) + " |"
+        )
+    return lines
+
+
 def dp_markdown(dp: dict, peak: float) -> list[str]:
     """The DP run's rows and its baseline-over-RCP ratios."""
-    lines = [
+    return [
         "",
         f"Diffusion Policy, state, in a run of its own with RCP and ACT in onnxruntime at the "
         f"same H ({dp['calls']} timed calls and 4 warm-up calls per model; a DP-100 chunk is 100 "
         "U-Net calls):",
         "",
-        "| model | runtime | H | ms / chunk | params | GFLOP/s (share of peak) |",
-        "|---|---|---|---|---|---|",
-    ]
-    for key, row in dp["rows"].items():
-        model, backend, _, h = key.split(" | ")
-        rate = f"{row['gflops']:.0f} ({row['gflops'] / peak:.0%})" if "gflops" in row else ""
-        lines.append(
-            f"| {model} | {backend} | {h} | {row['median_ms']:.2f} | "
-            f"{row['params'] / 1e6:.1f} M | {rate} |"
-        )
-    names = sorted({k for r in dp["ratios"] for k in r if "/ RCP" in k and k.startswith("DP")})
-    lines += [
+        *rows_table(dp["rows"], peak),
         "",
-        "| RCP | H | " + " | ".join(names) + " |",
-        "|---|---|" + "---|" * len(names),
+        *ratio_table(dp["ratios"]),
     ]
-    for r in dp["ratios"]:
-        cells = [f"{r[n]:.1f}x" if n in r else "" for n in names]
-        lines.append(f"| {r['RCP']} | {r['H']} | " + " | ".join(cells) + " |")
-    return lines
 
 
 def main() -> None:

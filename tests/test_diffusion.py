@@ -245,7 +245,8 @@ def test_it_acts_through_onnxruntime_as_in_torch(tmp_path):
     policy = spec.build().eval()
     record = export_diffusion_for_acting(policy, tmp_path / "policy.onnx", timing_calls=0)
     assert record["sampler"] == "ddpm" and record["max_abs_err"] <= 1e-4
-    assert json.loads((tmp_path / "policy.json").read_text()) == record  # the record beside it
+    beside = json.loads((tmp_path / "policy.json").read_text())
+    assert beside == json.loads(json.dumps(record))  # the record beside it (JSON's string keys)
     kwargs = {"task": "Lift", "horizon": 12}
     torch_eval = EvalConfig(episodes=1, execution="open_loop", reward_shaping=True)
     results = []

@@ -175,18 +175,19 @@ class DiffusionPolicy(FlatStatePolicy):
         self,
         x: Tensor,
         cond: Tensor,
-        sampler: str,
-        timesteps: list[int],
-        i: int,
+        t: int | Tensor,
+        coefficients: Tensor,
         fresh: Tensor | None = None,
     ) -> Tensor:
-        """The chain's ``i``-th reverse step from ``x`` (``[B, horizon, A]``); DDPM adds
-        ``fresh`` noise scaled by its variance (``None``: the posterior mean)."""
-        t = timesteps[i]
-        previous = timesteps[i + 1] if i + 1 < len(timesteps) else -1
-        step = torch.full(x.shape[:1], t, dtype=torch.long, device=x.device)
-        epsilon = self.unet(x, step, cond)  # [B, horizon, A]
-        coefficients = self.schedule.step_coefficients(sampler, t, previous).to(x.device)
+        """One reverse step from ``x`` (``[B, horizon, A]``) at timestep ``t`` (an int, or a
+        scalar tensor where the step is traced once for every timestep) with its row of
+        :meth:`~rcp_modules.baselines.diffusion_schedule.NoiseSchedule.chain_coefficients`;
+        DDPM adds ``fresh`` noise scaled by its variance (``None``: the posterior mean)."""
+        if isinstance(t, Tensor):
+            steps = t.expand(x.shape[0])
+        else:
+            steps = torch.full(x.shape[:1], t, dtype=torch.long, device=x.device)
+        epsilon = self.unet(x, steps, cond)  # [B, horizon, A]
         return self.schedule.reverse_step(x, epsilon, coefficients, fresh)
 
     def sample(
@@ -204,13 +205,22 @@ class DiffusionPolicy(FlatStatePolicy):
             sampler, timesteps = self.acting_chain()
         else:
             timesteps = self.schedule.timesteps(sampler, steps)
+        coefficients = self.schedule.chain_coefficients(sampler, timesteps).to(noise.device)
         x = noise
         for i, t in enumerate(timesteps):
             fresh = None
             if sampler == "ddpm" and t:
                 fresh = torch.randn(x.shape, generator=generator, device=x.device)
-            x = self.denoise_step(x, cond, sampler, timesteps, i, fresh)
+            x = self.denoise_step(x, cond, t, coefficients[i], fresh)
         return x
+
+    def executed(self, chunk: Tensor) -> Tensor:
+        """A denoised normalised chunk ``[B, horizon, A]`` to the raw actions it executes,
+        ``[B, n_action_steps, A]`` from the current step (the chunk starts at the oldest
+        observed one)."""
+        start = self.config.n_obs_steps - 1
+        raw = self.action_normalizer.inverse(chunk)  # [B, horizon, A]
+        return raw[:, start : start + self.config.n_action_steps]
 
     def forward(self, *inputs: Tensor, noise: Tensor | None = None) -> Tensor:
         """The raw executed actions ``[..., n_action_steps, A]``."""
@@ -219,9 +229,7 @@ class DiffusionPolicy(FlatStatePolicy):
             noise = torch.randn(
                 cond.shape[0], self.config.horizon, self.action_dim, device=cond.device
             )
-        chunk = self.action_normalizer.inverse(self.sample(cond, noise))  # [B, horizon, A]
-        start = self.config.n_obs_steps - 1
-        executed = chunk[:, start : start + self.config.n_action_steps]
+        executed = self.executed(self.sample(cond, noise))  # [B, n_action_steps, A]
         return executed.reshape(*batch, *executed.shape[1:])
 
 

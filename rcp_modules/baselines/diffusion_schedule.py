@@ -10,6 +10,7 @@ clipping: this module is what it lacks.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import torch
 from torch import Tensor, nn
@@ -80,6 +81,7 @@ class NoiseSchedule(nn.Module):
         self.register_buffer("betas", betas.float())
         self.register_buffer("alphas_cumprod", torch.cumprod(1.0 - betas.double(), 0).float())
         self.clip = clip
+        self._chains: dict[tuple[str, tuple[int, ...]], Tensor] = {}
 
     @property
     def num_steps(self) -> int:
@@ -119,6 +121,20 @@ class NoiseSchedule(nn.Module):
             raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
         clean = torch.stack([(1 - alpha_bar).sqrt(), 1 / alpha_bar.sqrt()])
         return torch.cat([clean, torch.stack([x0, noisy, epsilon, noise])]).float()
+
+    def chain_coefficients(self, sampler: str, timesteps: Sequence[int]) -> Tensor:
+        """``[S, 6]``: the :meth:`step_coefficients` of each step of a chain over ``timesteps``
+        (last first, each to the next, the last to the clean sample), computed once per chain."""
+        key = (sampler, tuple(timesteps))
+        if key not in self._chains:
+            previous = [*timesteps[1:], -1]
+            self._chains[key] = torch.stack(
+                [
+                    self.step_coefficients(sampler, t, p)
+                    for t, p in zip(timesteps, previous, strict=True)
+                ]
+            )
+        return self._chains[key]
 
     def reverse_step(
         self, noisy: Tensor, epsilon: Tensor, coefficients: Tensor, noise: Tensor | None = None

@@ -35,6 +35,7 @@ from rcp_modules.deploy.onnx_export import (
     random_observations,
     save_checked,
 )
+from rcp_modules.deploy.onnx_parity import check_tolerance, parity_entry
 from rcp_modules.files import write_atomic
 from rcp_modules.keys import ACTION_CHUNK, flat_name
 
@@ -68,7 +69,8 @@ class ChainStart(nn.Module):
 class DenoiseStep(nn.Module):
     """One reverse step of any timestep: ``x`` ``[B, horizon, A]``, the condition, the timestep
     ``t`` (a scalar), its :meth:`~rcp_modules.baselines.diffusion_schedule.NoiseSchedule.step_coefficients`
-    ``[6]`` and ``fresh`` noise like ``x`` to the next ``x``."""
+    ``[6]`` and ``fresh`` noise like ``x`` to the next ``x``
+    (:meth:`~rcp_modules.baselines.diffusion.DiffusionPolicy.denoise_step`)."""
 
     def __init__(self, policy: DiffusionPolicy) -> None:
         super().__init__()
@@ -77,8 +79,7 @@ class DenoiseStep(nn.Module):
     def forward(
         self, x: Tensor, cond: Tensor, t: Tensor, coefficients: Tensor, fresh: Tensor
     ) -> Tensor:
-        epsilon = self.policy.unet(x, t.expand(x.shape[0]), cond)  # [B, horizon, A]
-        return self.policy.schedule.reverse_step(x, epsilon, coefficients, fresh)
+        return self.policy.denoise_step(x, cond, t, coefficients, fresh)
 
 
 class ChainEnd(nn.Module):
@@ -89,10 +90,7 @@ class ChainEnd(nn.Module):
         self.policy = policy
 
     def forward(self, x: Tensor) -> Tensor:
-        config = self.policy.config
-        chunk = self.policy.action_normalizer.inverse(x)  # [B, horizon, A]
-        start = config.n_obs_steps - 1
-        return chunk[:, start : start + config.n_action_steps]
+        return self.policy.executed(x)
 
 
 class DenoisingChain(nn.Module):
@@ -116,13 +114,13 @@ class DenoisingChain(nn.Module):
     def steps(self) -> list[tuple[int, Tensor, int | None]]:
         """Per reverse step: its timestep, its coefficients and the draw of its fresh noise
         (``None``: none, the posterior mean or DDIM)."""
-        schedule, out, draw = self.policy.schedule, [], 1
-        for i, t in enumerate(self.timesteps):
-            previous = self.timesteps[i + 1] if i + 1 < len(self.timesteps) else -1
+        coefficients = self.policy.schedule.chain_coefficients(self.sampler, self.timesteps)
+        out, draw = [], 1
+        for t, row in zip(self.timesteps, coefficients, strict=True):
             fresh = None
             if self.sampler == "ddpm" and t:
                 fresh, draw = draw, draw + 1
-            out.append((t, schedule.step_coefficients(self.sampler, t, previous), fresh))
+            out.append((t, row, fresh))
         return out
 
     def forward(self, *inputs: Tensor) -> Tensor:
@@ -246,15 +244,17 @@ def onnx_output(part: Any, name: str) -> Any:
 
 
 def chain_errors(
-    policy: DiffusionPolicy,
+    chain: DenoisingChain,
     run_onnx: RunOnnx,
     observations: Sequence[Tensor],
     batch: int,
     seed: int = 0,
 ) -> np.ndarray:
     """|onnxruntime - eager| of the executed actions ``[N, n_action_steps, A]``, each batch of
-    ``batch`` run by the eager policy and by the graph from the same seed (the same draws)."""
-    config, draws = policy.config, DenoisingChain(policy).draws
+    ``batch`` run by the eager policy and by the chain's graph from the same seed (the same
+    draws)."""
+    policy = chain.policy
+    config, draws = policy.config, chain.draws
     errors = []
     for i in range(0, observations[0].shape[0], batch):
         inputs = [x[i : i + batch] for x in observations]
@@ -267,13 +267,13 @@ def chain_errors(
     return np.concatenate(errors)
 
 
-def chain_latency(policy: DiffusionPolicy, runtime: Any, calls: int) -> dict[str, Any]:
-    """Median ms per chunk at batch 1 of the eager policy and its graph (``runtime``, an
-    :class:`~rcp_modules.deploy.onnx_policy.OnnxPolicy`), timed in one interleaved run."""
+def chain_latency(chain: DenoisingChain, runtime: Any, calls: int) -> dict[str, Any]:
+    """Median ms per chunk at batch 1 of the eager policy and the chain's graph (``runtime``,
+    an :class:`~rcp_modules.deploy.onnx_policy.OnnxPolicy`), timed in one interleaved run."""
+    policy = chain.policy
     inputs = random_observations(policy, 1)
     arrays = [x.numpy() for x in inputs]
-    draws = DenoisingChain(policy).draws
-    shape = (1, draws, policy.config.horizon, policy.action_dim)
+    shape = (1, chain.draws, policy.config.horizon, policy.action_dim)
     rng = np.random.default_rng(0)
     with torch.inference_mode():
         timed = interleaved_median_ms(
@@ -306,10 +306,10 @@ def export_diffusion_for_acting(
     tolerance: float = 1e-4,
     threads: int | None = None,
     timing_calls: int = 20,
-    observations: int = 16,
+    n_observations: int = 16,
 ) -> dict[str, Any]:
     """Export ``policy``'s acting chain for ``eval.backend=onnx``, check it against the eager
-    policy on ``observations`` random observations in batches of 1 and 8 (the same draws; each
+    policy on ``n_observations`` random observations in batches of 1 and 8 (the same draws; each
     call runs the whole chain, 100 U-Net calls with DDPM), time both at batch 1, write the record
     to ``<path without .onnx>.json`` and return it; raises ``ValueError`` beyond ``tolerance``
     (raw action units), after writing the record."""
@@ -320,36 +320,26 @@ def export_diffusion_for_acting(
             f"eval.quantize={quantize}: Diffusion Policy's graph is exported in fp32 only"
         )
     path = export_chain(policy, path)
-    runtime = OnnxPolicy(path, threads)
-    n = observations
-    observations = random_observations(policy, n, torch.Generator().manual_seed(0))
-    by_batch = {b: float(chain_errors(policy, runtime.run, observations, b).max()) for b in (1, 8)}
+    runtime, chain = OnnxPolicy(path, threads), DenoisingChain(policy)
+    observations = random_observations(policy, n_observations, torch.Generator().manual_seed(0))
+    by_batch = {b: float(chain_errors(chain, runtime.run, observations, b).max()) for b in (1, 8)}
+    sources = {"random": {"n": n_observations, "max_abs_err_by_batch": by_batch}}
     record = {
         "model": path.name,
-        **chain_metadata(DenoisingChain(policy)),
+        **chain_metadata(chain),
         "inputs": runtime.input_descriptions(),
         "output": {
             "name": flat_name(ACTION_CHUNK),
             "shape": [BATCH_AXIS, policy.config.n_action_steps, policy.action_dim],
             "dtype": "float32",
         },
-        "max_abs_err": max(by_batch.values()),
-        "parity": {
-            "tolerance": tolerance,
-            "units": "raw action",
-            "against": "PyTorch eager (fp32), the same noise draws",
-            "sources": {"random": {"n": n, "max_abs_err_by_batch": by_batch}},
-        },
+        **parity_entry(sources, tolerance, "PyTorch eager (fp32), the same noise draws"),
         "opset": OPSET,
         "exporter": EXPORTER,
         "torch": torch.__version__,
     }
     if timing_calls:
-        record["latency_batch1"] = chain_latency(policy, runtime, timing_calls)
+        record["latency_batch1"] = chain_latency(chain, runtime, timing_calls)
     write_atomic(path.with_suffix(".json"), json.dumps(record, indent=2))
-    if record["max_abs_err"] > tolerance:
-        raise ValueError(
-            f"{path}: onnxruntime differs from PyTorch by {record['max_abs_err']:.3g} "
-            f"(> {tolerance:g}) in raw action units; see {path.with_suffix('.json')}"
-        )
+    check_tolerance(record, path, tolerance)
     return record

@@ -26,6 +26,7 @@ from rcp_modules.files import write_atomic
 from rcp_modules.policy.cascade import RecursiveCascadePolicy
 
 __all__ = [
+    "check_tolerance",
     "chunk_errors",
     "export_and_check",
     "export_for_acting",
@@ -33,6 +34,7 @@ __all__ = [
     "max_abs_error",
     "median_ms",
     "parity",
+    "parity_entry",
     "write_records",
 ]
 
@@ -118,20 +120,26 @@ def median_ms(
     return {**medians, "timed_calls": counts["timed_calls"], "warmup_calls": counts["warmup_calls"]}
 
 
-def _parity_entry(sources: dict[str, dict[str, Any]], tolerance: float | None) -> dict[str, Any]:
+def parity_entry(
+    sources: dict[str, dict[str, Any]],
+    tolerance: float | None,
+    against: str = "PyTorch eager (fp32)",
+) -> dict[str, Any]:
+    """A record's ``max_abs_err`` and ``parity`` entries from each source's errors by batch."""
     worst = max(e for p in sources.values() for e in p["max_abs_err_by_batch"].values())
     return {
         "max_abs_err": worst,
         "parity": {
             "tolerance": tolerance,
             "units": "raw action",
-            "against": "PyTorch eager (fp32)",
+            "against": against,
             "sources": sources,
         },
     }
 
 
-def _check_tolerance(record: dict[str, Any], path: Path, tolerance: float | None) -> None:
+def check_tolerance(record: dict[str, Any], path: Path, tolerance: float | None) -> None:
+    """Raise ``ValueError`` when the record's ``max_abs_err`` exceeds ``tolerance`` (``None``: no bound)."""
     if tolerance is not None and record.get("max_abs_err", 0.0) > tolerance:
         raise ValueError(
             f"{path}: onnxruntime differs from PyTorch by {record['max_abs_err']:.3g} "
@@ -237,16 +245,16 @@ def export_and_check(
         for name, runtime in runtimes.items():
             sources = parity(policy, runtime.run, observations, depth)
             bound = tolerance if name == "onnxruntime" else quantized_tolerance
-            extras[name].update(_parity_entry(sources, bound))
+            extras[name].update(parity_entry(sources, bound))
     if timing_calls:
         latency = latency_entries(policy, runtimes, depth, timing_calls)
         for name, entry in latency.items():
             extras[name]["latency_batch1"] = entry
     records = write_records(policy, runtimes, depth, extras, quantization)
-    _check_tolerance(records["onnxruntime"], path, tolerance)
+    check_tolerance(records["onnxruntime"], path, tolerance)
     if quantization is None:
         return records["onnxruntime"]
-    _check_tolerance(
+    check_tolerance(
         records["onnxruntime_int8"], runtimes["onnxruntime_int8"].path, quantized_tolerance
     )
     return records["onnxruntime_int8"]

@@ -19,7 +19,7 @@ from typing import Any
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import nn
-from torch.optim.swa_utils import AveragedModel
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from torchrl.data import TensorDictReplayBuffer
 from tqdm import tqdm
 
@@ -61,9 +61,8 @@ class TrainConfig:
     level_weights: list[float] | None = None
     segments_per_sample: int = 1
     ema_decay: float | None = None  # an exponential moving average of the weights acts and is saved
-    ema_power: float | None = (
-        None  # warm-up (Chi et al.): update n decays by min(ema_decay, 1 - n**-power)
-    )
+    # warm-up (Chi et al.): update n decays by min(ema_decay, 1 - n**-power)
+    ema_power: float | None = None
     val_every: int = 500
     val_batches: int = 8
     ckpt_every: int = 100
@@ -160,18 +159,15 @@ class LossOutputs(nn.Module):
 
 
 def ema_update(decay: float, power: float | None = None) -> Callable:
-    """``AveragedModel``'s ``multi_avg_fn``: each update moves the average ``1 - d`` of the way to
-    the weights, ``d = decay``; with ``power``, Chi et al.'s warm-up ``d = min(decay, 1 - n**-power)``
-    at the ``n``-th update after the first copy (0 at the first: the average starts short)."""
+    """``AveragedModel``'s ``multi_avg_fn``: torch's ``get_ema_multi_avg_fn(decay)``, or with
+    ``power`` Chi et al.'s warm-up, its decay ``min(decay, 1 - n**-power)`` at the ``n``-th update
+    after the first copy (0 at the first: the average starts short)."""
+    if power is None:
+        return get_ema_multi_avg_fn(decay)
 
-    @torch.no_grad()
     def update(averaged: list[torch.Tensor], current: list[torch.Tensor], n_averaged) -> None:
-        d = decay if power is None else min(decay, 1.0 - float(n_averaged) ** -power)
-        if averaged[0].is_floating_point() or averaged[0].is_complex():  # one dtype per call
-            torch._foreach_lerp_(averaged, current, 1.0 - d)
-            return
-        for mean, value in zip(averaged, current, strict=True):  # as get_ema_multi_avg_fn
-            mean.copy_(mean * d + value * (1.0 - d))
+        warmed = min(decay, 1.0 - float(n_averaged) ** -power)
+        get_ema_multi_avg_fn(warmed)(averaged, current, n_averaged)
 
     return update
 
