@@ -265,7 +265,7 @@ def test_it_acts_through_onnxruntime_as_in_torch(tmp_path):
     assert onnx.max_rewards == pytest.approx(eager.max_rewards, abs=1e-4)
 
 
-@pytest.mark.slow  # a recipe run: demos, 4 steps, 2 episodes of DDPM chunks
+@pytest.mark.slow  # a recipe run: demos, 4 steps, 2 episodes of DDIM-10 chunks (the default)
 def test_bc_diffusion_recipe_end_to_end(tmp_path):
     import json
     import subprocess
@@ -283,6 +283,7 @@ def test_bc_diffusion_recipe_end_to_end(tmp_path):
     assert done.returncode == 0, done.stderr[-3000:]
     results = json.loads((run_dir / "results.json").read_text())
     assert results["policy"] == "dp" and results["execution"] == "open_loop"
+    assert results["evaluation"]["sampler"] == "ddim" and results["evaluation"]["inference_steps"] == 10
     assert results["episodes"]["length"] == [10, 10]
     header = (run_dir / "metrics.csv").read_text().splitlines()[0].split(",")
     assert {"train/loss_diffusion", "valid/l1_chunk"} <= set(header)

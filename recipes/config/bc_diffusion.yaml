@@ -14,5 +14,7 @@ train:                # Chi et al.'s optimiser, but the learning rate (docs/resu
 
 eval:
   execution: open_loop  # DP's own: the 8 actions from the current step of each 16-step chunk, then a new one
-  sampler: null         # null: the model's (DDPM over its 100 timesteps) | ddpm | ddim, from the same weights
-  inference_steps: null # with ddim: denoising steps (Chi et al. deploy with 10); null: every timestep
+  sampler: ddim         # ddim | ddpm | null (the model's: DDPM over its 100 timesteps), from the same weights;
+  inference_steps: 10   # DDIM steps (Chi et al. deploy with 10); DDPM-100: eval.sampler=ddpm eval.inference_steps=null
+                        # DDIM-10 is the default because the grid's 15 cells cannot afford DDPM-100's 10x
+                        # acting time here (docs/results/studies/tuning.md "Diffusion Policy (Lift)")
