@@ -283,7 +283,10 @@ def test_bc_diffusion_recipe_end_to_end(tmp_path):
     assert done.returncode == 0, done.stderr[-3000:]
     results = json.loads((run_dir / "results.json").read_text())
     assert results["policy"] == "dp" and results["execution"] == "open_loop"
-    assert results["evaluation"]["sampler"] == "ddim" and results["evaluation"]["inference_steps"] == 10
+    assert (
+        results["evaluation"]["sampler"] == "ddim"
+        and results["evaluation"]["inference_steps"] == 10
+    )
     assert results["episodes"]["length"] == [10, 10]
     header = (run_dir / "metrics.csv").read_text().splitlines()[0].split(",")
     assert {"train/loss_diffusion", "valid/l1_chunk"} <= set(header)
