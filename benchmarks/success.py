@@ -1,4 +1,4 @@
-"""Success of RCP and ACT: tasks x policies x training seeds, each cell the recipe's own command.
+"""Success of RCP, ACT and DP: tasks x policies x training seeds, each cell the recipe's own command.
 
 Run from the repository root (hours on the 2-core machine; it resumes where it stopped):
 
@@ -33,8 +33,12 @@ SEEDS = (0, 1, 2)
 """The report grid's training seeds: a goal is complete once all of them are in."""
 POLICIES = ("rcp", "act")
 """The report grid's policies (``--policies`` adds any registered one, e.g. ``dp``)."""
-RCP_TARGETS = {"Lift": 1.0, "Stack": 0.98, "PickPlaceCan": 0.98, "Square": 0.85, "TwoArmLift": 0.9}
-"""The report grid's goals for RCP's mean success over training seeds, beside RCP >= ACT."""
+TARGETS = {
+    "rcp": {"Lift": 1.0, "Stack": 0.98, "PickPlaceCan": 0.98, "Square": 0.85, "TwoArmLift": 0.9},
+    "dp": {"Lift": 0.95},  # Chi et al.'s DP solves Lift: the check that ours is implemented right
+}
+"""The report grid's goals for each policy's mean success over training seeds, beside RCP >= each
+other policy."""
 
 
 def main() -> None:
@@ -84,7 +88,7 @@ def main() -> None:
         title=f"{' vs '.join(p.upper() for p in args.policies)} ({name})",
         threads=args.threads,
         checkpoints_from=args.out / args.checkpoints_from if args.checkpoints_from else None,
-        targets=RCP_TARGETS if report else None,
+        targets=TARGETS if report else None,
         goal_seeds=SEEDS,
         tasks=TASKS,
     )

@@ -6,7 +6,9 @@
 
 Sweeps (:data:`SWEEPS` below): ``horizon`` (model.horizon 16, 32, 64, 100; RCP
 and ACT), ``demos`` (data.n_demos 25, 50, 100, 200; RCP and ACT), ``preset`` (model=small,
-base, large; RCP), ``segment_ratio`` (train.segment_ratio 0.5, 0.8, 1.0; RCP). Each value is a
+base, large; RCP), ``segment_ratio`` (train.segment_ratio 0.5, 0.8, 1.0; RCP), ``budget``
+(train.steps 1500, 3000, 6000, 12000: 1/4 to 2x Square's budget, the warm-up kept; RCP, ACT and
+DP: whether the budget favours one policy, on the tuning seeds). Each value is a
 success grid of the recipe's own commands (``benchmarks/success.py``) under
 ``outputs/<name>/<value>/``; the sweep writes docs/results/<name>.{json,md,png} after every
 cell, and a rerun resumes it; ``--summary-only`` rewrites them from the finished cells and
@@ -47,6 +49,9 @@ SWEEPS = {
     ),
     "preset": Sweep("model", ("small", "base", "large"), ("rcp",), "RCP preset"),
     "segment_ratio": Sweep("train.segment_ratio", (0.5, 0.8, 1.0), ("rcp",), "segment ratio"),
+    "budget": Sweep(
+        "train.steps", (1500, 3000, 6000, 12000), ("rcp", "act", "dp"), "training steps"
+    ),
 }
 """The paper's experiments on our tasks (docs/results/studies/sweeps.md), each with the goals its summary checks."""
 

@@ -14,6 +14,7 @@ from rcp_modules.experiments.grid import Grid
 from rcp_modules.experiments.grid_report import recorded_evaluation, summary_markdown
 from rcp_modules.experiments.statistics import (
     goal_checks,
+    paired_against_baselines,
     paired_between,
     paired_differences,
     summarize,
@@ -347,13 +348,37 @@ def test_a_cell_training_again_beside_an_older_summary_record_is_not_finished(tm
     assert not (tmp_path / "runs/Lift_rcp_seed0.superseded").exists()
 
 
+def test_rcp_is_paired_and_compared_with_every_other_policy_and_each_policy_with_its_targets():
+    records = [
+        record("Square", "rcp", 0, [True] * 45 + [False] * 5),
+        record("Square", "act", 0, [True] * 40 + [False] * 10),
+        record("Square", "dp", 0, [True] * 47 + [False] * 3),
+        record("Lift", "dp", 0, [True] * 46 + [False] * 4),
+    ]
+    paired = paired_against_baselines(records)
+    assert [(p["task"], p["baseline"]) for p in paired] == [("Square", "act"), ("Square", "dp")]
+    assert paired[0]["mean_difference"] == pytest.approx(0.1)
+    assert paired[1]["mean_difference"] == pytest.approx(-0.04) and paired[1]["dp_only"] == 2
+    grid = make_grid(Path("unused"), FakeRecipe(Path("unused")), targets={"dp": {"Lift": 0.95}})
+    checks = {(g["task"], g["goal"]): g for g in grid.goals(records)}
+    assert checks["Square", "RCP >= ACT"]["holds"] and not checks["Square", "RCP >= DP"]["holds"]
+    assert checks["Lift", "DP >= 95%"]["measured"] == pytest.approx(0.92)
+    assert not checks["Lift", "DP >= 95%"]["holds"] and ("Square", "DP >= ACT") not in checks
+    text = summary_markdown(
+        {"title": "t", "machines": [], "episodes_per_cell": 50, "eval_seed_offset": 1,
+         "groups": [], "paired": paired, "cells": [], "goals": list(checks.values())}
+    )  # fmt: skip
+    assert "| only RCP solved | only ACT solved |" in text and "| RCP - DP |" in text
+    assert "| Square | 0 | 50 | -4.0% |" in text and "| Lift | DP >= 95% | 92.0% |" in text
+
+
 def test_a_record_trained_otherwise_is_left_out_of_the_goals_until_it_runs_again(tmp_path):
     """A default changed since a cell ran: its record is listed apart, kept through rewrites by
     other grid processes, and replaced when the cell runs again."""
     lift_rcp, lift_act = Cell("Lift", "rcp", 0), Cell("Lift", "act", 0)
     make_grid(tmp_path, FakeRecipe(tmp_path, steps=7)).run([lift_act], log=lambda _: None)
     shutil.rmtree(tmp_path / "runs")  # a fresh clone: the summary's records only
-    grid = make_grid(tmp_path, FakeRecipe(tmp_path), targets={"Lift": 1.0})
+    grid = make_grid(tmp_path, FakeRecipe(tmp_path), targets={"rcp": {"Lift": 1.0}})
     grid.run([lift_rcp], log=lambda _: None)
     summary = json.loads((tmp_path / "docs" / "grid.json").read_text())
     assert [c["name"] for c in summary["cells"]] == ["Lift_rcp_seed0"]

@@ -33,7 +33,11 @@ from rcp_modules.experiments.grid_report import (
     summary_markdown,
 )
 from rcp_modules.experiments.recipe_configs import RecipeConfigs, changed_settings
-from rcp_modules.experiments.statistics import goal_checks, paired_differences, summarize
+from rcp_modules.experiments.statistics import (
+    goal_checks,
+    paired_against_baselines,
+    summarize,
+)
 from rcp_modules.files import write_atomic
 from rcp_modules.seeds import EVAL_SEED_OFFSET
 from rcp_modules.train.run_config import resolved_architecture, training_settings
@@ -61,10 +65,10 @@ class Grid:
     ``configs`` are the recipes' configs the cells' commands run with (a checkout's
     ``recipes/config``): what a cell trains with and how it acts now is read from them.
 
-    ``targets`` (task: RCP's least mean success, e.g. ``benchmarks/success.py``'s
-    ``RCP_TARGETS``) adds the goals to the summary: each target, and RCP's mean at least ACT's
-    on the training seeds both have; a goal is complete once ``goal_seeds`` are in. ``tasks``
-    orders the goals and the figure.
+    ``targets`` (policy: task: its least mean success, e.g. ``benchmarks/success.py``'s
+    ``TARGETS``) adds the goals to the summary: each target, and RCP's mean at least each other
+    policy's on the training seeds both have; a goal is complete once ``goal_seeds`` are in.
+    ``tasks`` orders the goals and the figure.
     """
 
     def __init__(
@@ -81,7 +85,7 @@ class Grid:
         threads: int | None = None,
         checkpoints_from: Path | str | None = None,
         reuse_from: Grid | None = None,
-        targets: dict[str, float] | None = None,
+        targets: dict[str, dict[str, float]] | None = None,
         goal_seeds: Sequence[int] = (),
         tasks: Sequence[str] = (),
     ) -> None:
@@ -314,15 +318,22 @@ class Grid:
             "eval_seed_offset": self.seed_offset,
             "overrides": self.overrides,
             "groups": summarize(records),
-            "paired": paired_differences(records),
+            "paired": paired_against_baselines(records),
             **({"goals": self.goals(records)} if self.targets is not None else {}),
             "cells": records,
             "outdated": outdated,
         }
 
     def goals(self, records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-        """:func:`~rcp_modules.experiments.statistics.goal_checks` of ``records`` on ``targets``."""
-        return goal_checks(records, self.targets, self.goal_seeds, self.tasks)
+        """:func:`~rcp_modules.experiments.statistics.goal_checks` of ``records`` on ``targets``:
+        RCP's (with its comparisons), then each other policy's own targets."""
+        checks = goal_checks(records, self.targets.get("rcp", {}), self.goal_seeds, self.tasks)
+        for policy, targets in self.targets.items():
+            if policy != "rcp":
+                checks += goal_checks(
+                    records, targets, self.goal_seeds, self.tasks, policy, baselines=()
+                )
+        return checks
 
     def take_saved(self) -> None:
         """Take the records another grid process wrote to the summary file since, for the cells

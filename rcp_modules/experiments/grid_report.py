@@ -104,29 +104,36 @@ def groups_markdown(groups: list[dict[str, Any]]) -> str:
 
 
 def paired_markdown(paired: list[dict[str, Any]]) -> str:
-    """The paired differences (:func:`~rcp_modules.experiments.statistics.paired_differences`)
-    with the sentence that says how they pair; nothing without pairs."""
+    """The paired differences (:func:`~rcp_modules.experiments.statistics.paired_differences`),
+    one table per pair of policies, with the sentence that says how they pair; nothing without
+    pairs."""
     if not paired:
         return ""
-    columns = ["task", "training seeds", "pairs", "RCP - ACT", "95% CI"]
-    table = markdown_table(
-        [*columns, "only RCP solved", "only ACT solved"],
-        [
+    tables = []
+    for policy, baseline in dict.fromkeys((p["policy"], p["baseline"]) for p in paired):
+        mine, theirs = policy.upper(), baseline.upper()
+        columns = ["task", "training seeds", "pairs", f"{mine} - {theirs}", "95% CI"]
+        rows = [
             [
                 p["task"],
                 ", ".join(map(str, p["training_seeds"])),
                 p["pairs"],
                 f"{p['mean_difference']:+.1%}",
                 f"[{p['ci95_low']:+.2f}, {p['ci95_high']:+.2f}]",
-                p[f"{p['policy']}_only"],
-                p[f"{p['baseline']}_only"],
+                p[f"{policy}_only"],
+                p[f"{baseline}_only"],
             ]
             for p in paired
-        ],
-    )
+            if (p["policy"], p["baseline"]) == (policy, baseline)
+        ]
+        tables.append(
+            markdown_table([*columns, f"only {mine} solved", f"only {theirs} solved"], rows)
+        )
     return (
         "Paired differences: the same evaluation seeds of the same training seed, one pair per "
-        f"episode; the interval is the normal approximation over the pairs.\n\n{table}\n\n"
+        "episode; the interval is the normal approximation over the pairs.\n\n"
+        + "\n\n".join(tables)
+        + "\n\n"
     )
 
 
@@ -146,11 +153,11 @@ def goals_markdown(goals: list[dict[str, Any]] | None) -> str:
         ]
         for g in goals
     ]
-    columns = ["task", "goal", "RCP mean", "target", "training seeds", "holds"]
+    columns = ["task", "goal", "mean", "target", "training seeds", "holds"]
     return (
-        "Goals: RCP's mean success over the training seeds against its target, and against "
-        'ACT\'s mean on the same training seeds; "so far" until all of them are in.\n\n'
-        f"{markdown_table(columns, rows)}\n\n"
+        "Goals: a policy's mean success over the training seeds against its target, and RCP's "
+        'against each other policy\'s mean on the same training seeds; "so far" until all of '
+        f"them are in.\n\n{markdown_table(columns, rows)}\n\n"
     )
 
 

@@ -12,9 +12,18 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+from rcp_modules.baselines.registry import policy_names
 from rcp_modules.train.outcomes import wilson_interval
 
-__all__ = ["goal_checks", "mean_max_reward", "paired_between", "paired_differences", "summarize"]
+__all__ = [
+    "baselines_of",
+    "goal_checks",
+    "mean_max_reward",
+    "paired_against_baselines",
+    "paired_between",
+    "paired_differences",
+    "summarize",
+]
 
 
 def summarize(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -125,33 +134,54 @@ def paired_between(
     return paired[0] if paired else None
 
 
+def baselines_of(records: Sequence[dict[str, Any]], policy: str = "rcp") -> list[str]:
+    """The policies of ``records`` other than ``policy``, in registry order (unknown ones after)."""
+    others = {r["policy"] for r in records} - {policy}
+    return in_order(others, policy_names())
+
+
+def paired_against_baselines(
+    records: Sequence[dict[str, Any]], policy: str = "rcp", measure: str = "success"
+) -> list[dict[str, Any]]:
+    """:func:`paired_differences` of ``policy`` against every other policy of ``records``."""
+    return [
+        pair
+        for baseline in baselines_of(records, policy)
+        for pair in paired_differences(records, policy, baseline, measure)
+    ]
+
+
 def goal_checks(
     records: Sequence[dict[str, Any]],
     targets: dict[str, float],
     seeds: Sequence[int],
     tasks: Sequence[str] = (),
     policy: str = "rcp",
-    baseline: str = "act",
+    baselines: Sequence[str] | None = None,
 ) -> list[dict[str, Any]]:
     """Per task (in ``tasks`` order, others after them): ``policy``'s mean success over its
-    training seeds against ``targets[task]``, and against ``baseline``'s mean on the training
-    seeds both have; ``complete`` once ``seeds`` are in."""
+    training seeds against ``targets[task]``, and against each of ``baselines``' means on the
+    training seeds both have (``None``: every other policy of ``records``); ``complete`` once
+    ``seeds`` are in."""
     rate = {(r["task"], r["policy"], r["seed"]): r["success_rate"] for r in records}
+    baselines = baselines_of(records, policy) if baselines is None else baselines
     out = []
     for task in in_order({r["task"] for r in records}, tasks):
         mine = sorted(s for t, p, s in rate if t == task and p == policy)
-        both = [s for s in mine if (task, baseline, s) in rate]
         checks = []
         if mine and task in targets:
             checks.append((f"{policy.upper()} >= {targets[task]:.0%}", mine, targets[task]))
-        if both:
-            mean = sum(rate[task, baseline, s] for s in both) / len(both)
-            checks.append((f"{policy.upper()} >= {baseline.upper()}", both, mean))
+        for baseline in baselines:
+            both = [s for s in mine if (task, baseline, s) in rate]
+            if both:
+                mean = sum(rate[task, baseline, s] for s in both) / len(both)
+                checks.append((f"{policy.upper()} >= {baseline.upper()}", both, mean))
         for goal, used, target in checks:
             measured = sum(rate[task, policy, s] for s in used) / len(used)
             out.append(
                 {
                     "task": task,
+                    "policy": policy,
                     "goal": goal,
                     "measured": measured,
                     "target": target,
