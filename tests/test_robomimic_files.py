@@ -1,6 +1,7 @@
 """robomimic files in and out: env metadata, key names, a user's file through the recipe."""
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -19,7 +20,12 @@ from rcp_modules.data.playback import make_env_from_metadata, play_back
 from rcp_modules.data.robomimic import read_dataset_env, read_meta, read_robomimic
 from rcp_modules.train import recipe
 from rcp_modules.train.checkpoint import load_checkpoint
-from rcp_modules.train.dataset_config import ConfigError, configure_from_dataset, explicit_keys
+from rcp_modules.train.dataset_config import (
+    ConfigError,
+    DefaultsGaveWay,
+    configure_from_dataset,
+    explicit_keys,
+)
 from tests.test_recipe import TINY
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -301,6 +307,77 @@ def test_a_config_that_contradicts_the_file_is_refused_before_any_demo_loads(
         recipe.run(config(*overrides), tmp_path / "run", explicit=explicit_keys(overrides))
     assert str(robomimic_file) in str(info.value)
     assert not (tmp_path / "run" / "checkpoint.pt").exists()
+
+
+def edited_copy(source: Path, path: Path, drop=(), add=()) -> Path:
+    """``source`` copied to ``path`` with the obs ``drop`` deleted from every demo and the
+    uint8 image obs ``add`` (zeros) added to each."""
+    shutil.copy(source, path)
+    with h5py.File(path, "a") as f:
+        for demo in f["data"].values():
+            n = demo["actions"].shape[0]
+            for name in drop:
+                del demo[f"obs/{name}"]
+            for name in add:
+                demo.create_dataset(f"obs/{name}", data=np.zeros((n, 84, 84, 3), np.uint8))
+    return path
+
+
+def gave_way(cfg, explicit=()) -> tuple:
+    """``cfg`` configured from its file, with the message of the one warning that says what gave way."""
+    with pytest.warns(DefaultsGaveWay) as caught:
+        configured = configure_from_dataset(cfg, set(explicit))
+    (warning,) = [w for w in caught if issubclass(w.category, DefaultsGaveWay)]
+    return configured, str(warning.message)
+
+
+def test_defaults_the_file_lacks_give_way_and_the_run_says_so_once(robomimic_file, tmp_path):
+    no_velocities = edited_copy(robomimic_file, tmp_path / "novel.hdf5", drop=["robot0_joint_vel"])
+    cfg, said = gave_way(config(f"data.path={no_velocities}"))  # the issue's file: Lift, OSC
+    assert list(cfg.env.proprio_keys) == [
+        "robot0_eef_pos",
+        "robot0_eef_quat",
+        "robot0_gripper_qpos",
+    ]
+    assert "env.proprio_keys=" in said and "['robot0_joint_vel'], which the file lacks" in said
+    assert str(no_velocities) in said
+    with pytest.warns(DefaultsGaveWay, match="robot0_joint_vel"):  # the run's own step
+        plan = recipe.plan_run(config(f"data.path={no_velocities}"), set())
+    assert "robot0_joint_vel" not in plan.cfg.env.proprio_keys
+    named = ["env.proprio_keys=[robot0_eef_pos,robot0_joint_vel]"]
+    with pytest.raises(ConfigError, match=r"env.proprio_keys asks for 'robot0_joint_vel'"):
+        configure_from_dataset(config(f"data.path={no_velocities}", *named), explicit_keys(named))
+
+    one_camera = edited_copy(robomimic_file, tmp_path / "cam.hdf5", add=["agentview_image"])
+    cfg, said = gave_way(config(f"data.path={one_camera}", "obs=rgb"), {"obs.name"})
+    assert list(cfg.obs.cameras) == ["agentview"] and "['robot0_eye_in_hand']" in said
+    both = ["obs.cameras=[agentview,robot0_eye_in_hand]"]
+    with pytest.raises(ConfigError, match=r"obs.cameras asks for 'robot0_eye_in_hand_image'"):
+        configure_from_dataset(config(f"data.path={one_camera}", "obs=rgb", *both), {"obs.cameras"})
+
+    no_object = edited_copy(robomimic_file, tmp_path / "noobj.hdf5", drop=["object"])
+    cfg, said = gave_way(config(f"data.path={no_object}"))
+    assert cfg.obs.object_state is False and "obs.object_state=false" in said
+    with pytest.raises(ConfigError, match=r"env.object_keys asks for 'object-state'"):
+        configure_from_dataset(config(f"data.path={no_object}", "obs.object_state=true"),
+                               {"obs.object_state"})  # fmt: skip
+
+
+def test_the_files_control_frequency_and_horizon_replace_the_defaults(robomimic_file, tmp_path):
+    path = tmp_path / "freq.hdf5"
+    shutil.copy(robomimic_file, path)
+    env_args = json.loads(json.dumps(ROBOMIMIC_ENV_ARGS))
+    env_args["env_kwargs"].update(control_freq=10, horizon=500)
+    with h5py.File(path, "a") as f:
+        f["data"].attrs["env_args"] = json.dumps(env_args)
+    cfg, said = gave_way(config(f"data.path={path}"))
+    assert (cfg.env.control_freq, cfg.env.horizon) == (10, 500)
+    assert "env.horizon=500 from the file's env_args, not the default 300" in said
+    with pytest.raises(ConfigError, match=r"env.control_freq=20 contradicts .*which has 10"):
+        configure_from_dataset(config(f"data.path={path}", "+env.control_freq=20"),
+                               {"env.control_freq"})  # fmt: skip
+    longer = configure_from_dataset(config(f"data.path={path}", "env.horizon=800"), {"env.horizon"})
+    assert longer.env.horizon == 800  # the evaluation's episodes: the user's to lengthen
 
 
 def test_an_unknown_controller_is_a_clear_error(osc_episodes, tmp_path):
