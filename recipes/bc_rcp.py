@@ -13,6 +13,9 @@ from omegaconf import DictConfig
 
 @hydra.main(config_path="config", config_name="bc_rcp", version_base=None)
 def main(cfg: DictConfig) -> None:
+    from rcp_modules.data.validate import check_demo_file
+
+    check_demo_file(cfg.data.path)  # a bad file is refused in seconds, before torch loads
     from rcp_modules.train.recipe import hydra_main
 
     hydra_main(cfg)

@@ -10,6 +10,7 @@ from rcp_modules.data.robomimic import (
     read_masks,
     read_robomimic,
 )
+from rcp_modules.data.validate import check_demo_file
 from tests.helpers import episode, write
 
 
@@ -179,3 +180,70 @@ def test_writer_keeps_given_demo_names_and_masks(tmp_path):
     ):
         writer.add(episode())
     assert not list(tmp_path.glob("bad*"))
+
+
+@pytest.mark.parametrize(
+    ("damage", "match"),
+    [
+        (lambda raw: raw[: len(raw) // 2], r"not a readable HDF5 file .*truncated or corrupt"),
+        (lambda raw: b"\x00" * 64 + raw[64:], r"not a readable HDF5 file .*truncated or corrupt"),
+        (lambda raw: b"not an hdf5 file", r"not a readable HDF5 file"),
+    ],
+)
+def test_a_truncated_or_corrupt_file_is_named_with_what_to_do(tmp_path, damage, match):
+    path = write(tmp_path / "demos.hdf5", [episode(5), episode(6, seed=1)])
+    path.write_bytes(damage(path.read_bytes()))
+    for read in (read_robomimic, read_env_args, demo_names):
+        with pytest.raises(DatasetError, match=match) as info:
+            read(path)
+        assert str(info.value).startswith(f"{path}: ") and "copy or collect it again" in str(
+            info.value
+        )
+
+
+def test_a_file_or_split_without_demos_is_refused(tmp_path):
+    path = write(tmp_path / "demos.hdf5", [episode(5), episode(6, seed=1)], valid_fraction=0.0)
+    with h5py.File(path, "a") as f:
+        del f["mask/valid"]
+        f["mask"].create_dataset("valid", data=np.array([], dtype="S8"))
+    with pytest.raises(DatasetError, match=r"demos.hdf5: key 'mask/valid': no demos"):
+        read_robomimic(path, split="valid")
+    with h5py.File(path, "a") as f:
+        for name in list(f["data"]):
+            del f["data"][name]
+    with pytest.raises(DatasetError, match=r"demos.hdf5: key 'data': no demos"):
+        read_robomimic(path)
+
+
+@pytest.mark.parametrize(
+    ("edit", "match"),
+    [
+        (lambda f: f["data/demo_1/actions"].__setitem__((2, 3), np.nan), r"demo 'demo_1', key 'actions': NaN or inf at step 2"),
+        (lambda f: f["data/demo_0/obs/object"].__setitem__((1, 0), -np.inf), r"demo 'demo_0', key 'obs/object': contains NaN or inf"),
+        (lambda f: f.__delitem__("data/demo_1/actions"), r"demo 'demo_1', key 'actions': missing dataset"),
+        (lambda f: [f["data"].__delitem__(n) for n in list(f["data"])], r"key 'data': no demos"),
+    ],
+)  # fmt: skip
+def test_the_recipes_first_check_refuses_what_the_reader_refuses(tmp_path, edit, match):
+    path = write(tmp_path / "demos.hdf5", [episode(5), episode(6, seed=1)])
+    check_demo_file(path)  # a good file passes
+    check_demo_file(None)  # so does a run without one
+    corrupt(path, edit)
+    with pytest.raises(DatasetError, match=match) as info:
+        check_demo_file(path)
+    assert str(info.value).startswith(f"{path}: ")
+    truncated = tmp_path / "cut.hdf5"
+    truncated.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(DatasetError, match=r"cut.hdf5: not a readable HDF5 file"):
+        check_demo_file(truncated)
+
+
+def test_the_recipes_first_check_loads_no_torch():
+    """``recipes/bc_*.py`` check ``data.path`` before importing the recipe: in seconds."""
+    import subprocess
+    import sys
+
+    code = "import sys, rcp_modules.data.validate; print('torch' in sys.modules)"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == "False"

@@ -380,6 +380,48 @@ def test_the_files_control_frequency_and_horizon_replace_the_defaults(robomimic_
     assert longer.env.horizon == 800  # the evaluation's episodes: the user's to lengthen
 
 
+def truncated(path: Path) -> None:
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+
+
+def emptied(path: Path) -> None:
+    with h5py.File(path, "a") as f:
+        for name in list(f["data"]):
+            del f["data"][name]
+
+
+def poisoned(demo: str, key: str, value: float):
+    def poison(path: Path) -> None:
+        with h5py.File(path, "a") as f:
+            f[f"data/{demo}/{key}"][3, 0] = value
+
+    return poison
+
+
+@pytest.mark.parametrize(
+    ("damage", "match"),
+    [
+        (truncated, r"not a readable HDF5 file .*truncated or corrupt"),
+        (emptied, r"key 'data': no demos"),
+        (poisoned("demo_4", "actions", np.nan), r"demo 'demo_4', key 'actions': NaN or inf at step 3"),
+        (poisoned("demo_2", "obs/robot0_eef_pos", np.inf), r"demo 'demo_2', key 'obs/robot0_eef_pos': contains NaN or inf"),
+    ],
+)  # fmt: skip
+def test_a_bad_file_is_refused_by_the_recipe_before_any_training(
+    robomimic_file, tmp_path, monkeypatch, damage, match
+):
+    def no_training(*args, **kwargs):
+        raise AssertionError("training started on a bad file")
+
+    monkeypatch.setattr(recipe, "train_policy", no_training)
+    path = tmp_path / "bad.hdf5"
+    shutil.copy(robomimic_file, path)
+    damage(path)
+    with pytest.raises(DatasetError, match=match) as info:
+        recipe.run(config(f"data.path={path}"), tmp_path / "run", explicit={"data.path"})
+    assert str(info.value).startswith(f"{path}: ")
+
+
 def test_an_unknown_controller_is_a_clear_error(osc_episodes, tmp_path):
     env_args = json.loads(json.dumps(ROBOMIMIC_ENV_ARGS))
     env_args["env_kwargs"]["controller_configs"] = {"type": "JOINT_VELOCITY"}

@@ -13,7 +13,7 @@ import numpy as np
 
 from rcp_modules.data.collect import restore_state
 from rcp_modules.data.env_meta import per_robot
-from rcp_modules.data.errors import dataset_error
+from rcp_modules.data.errors import dataset_error, open_demo_file
 from rcp_modules.data.obs_names import env_obs_name, file_obs_name
 from rcp_modules.data.robomimic import Episode, from_file_layout
 from rcp_modules.envs import RobosuiteEnv
@@ -64,7 +64,7 @@ def _stored_obs(group: h5py.Group) -> dict[str, np.ndarray]:
 
 def read_demo(path: str | os.PathLike, name: str) -> Episode:
     """One demo as stored, with the ``states`` and ``model_file`` that rendering needs."""
-    with h5py.File(path, "r") as f:
+    with open_demo_file(path) as f:
         group = f["data"][name]
         for key in ("obs", "actions", "states"):
             if key not in group:

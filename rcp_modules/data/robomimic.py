@@ -22,8 +22,9 @@ import numpy as np
 
 from rcp_modules.data.anchors import derive_anchor
 from rcp_modules.data.env_meta import FORMAT_VERSION, RCP_ATTR, DatasetEnv, dataset_env, robot_names
-from rcp_modules.data.errors import DatasetError, dataset_error
+from rcp_modules.data.errors import DatasetError, dataset_error, open_demo_file, read_dataset
 from rcp_modules.data.obs_names import env_obs_name, file_obs_name
+from rcp_modules.data.validate import checked_actions, checked_values
 from rcp_modules.files import AtomicTarget
 from rcp_modules.keys import ANCHOR_NAME, IMAGE_SUFFIX
 
@@ -178,7 +179,7 @@ def _sorted_demos(names) -> list[str]:
 
 
 def _data_attr(path: str | os.PathLike, name: str) -> dict:
-    with h5py.File(path, "r") as f:
+    with open_demo_file(path) as f:
         if "data" not in f:
             raise dataset_error(path, None, "data", "missing group 'data'")
         raw = f["data"].attrs.get(name)
@@ -202,7 +203,7 @@ def read_meta(path: str | os.PathLike) -> dict:
 
 def read_masks(path: str | os.PathLike) -> dict[str, list[str]]:
     """The file's ``mask`` group: filter key (``train``, ``valid``, ...) -> demo names."""
-    with h5py.File(path, "r") as f:
+    with open_demo_file(path) as f:
         if "mask" not in f:
             return {}
         return {
@@ -227,7 +228,7 @@ def observation_names(path: str | os.PathLike) -> list[str]:
     names = demo_names(path)
     if not names:
         raise dataset_error(path, None, "data", "no demos")
-    with h5py.File(path, "r") as f:
+    with open_demo_file(path) as f:
         group = f["data"][names[0]]
         if "obs" not in group:
             raise dataset_error(path, names[0], "obs", "missing group 'obs'")
@@ -236,7 +237,7 @@ def observation_names(path: str | os.PathLike) -> list[str]:
 
 def demo_names(path: str | os.PathLike, split: str | None = None) -> list[str]:
     """Demo names of the file, or of its ``mask/<split>`` (``"train"``, ``"valid"``)."""
-    with h5py.File(path, "r") as f:
+    with open_demo_file(path) as f:
         if "data" not in f:
             raise dataset_error(path, None, "data", "missing group 'data'")
         if split is None:
@@ -275,9 +276,12 @@ def read_robomimic(
     if not path.is_file():
         raise DatasetError(f"{path}: no such file")
     names = demo_names(path, split)
+    if not names:
+        where = "data" if split is None else f"mask/{split}"
+        raise dataset_error(path, None, where, "no demos")
     robots = len(robot_names(read_env_args(path).get("env_kwargs", {})))
     episodes = []
-    with h5py.File(path, "r") as f:
+    with open_demo_file(path) as f:
         data = f["data"]
         for name in names:
             if name not in data:
@@ -294,7 +298,7 @@ def _read_demo(path, group, name, obs_keys, action_space_name, with_states, robo
             raise dataset_error(
                 path, name, key, f"missing {'group' if key == 'obs' else 'dataset'} {key!r}"
             )
-    actions = _read_actions(path, group, name)
+    actions = checked_actions(path, group, name)
     n = len(actions)
     obs = _read_observations(path, group, name, obs_keys, action_space_name, n)
     wants_anchor = obs_keys is None or ANCHOR_NAME in {env_obs_name(k) for k in obs_keys}
@@ -303,12 +307,12 @@ def _read_demo(path, group, name, obs_keys, action_space_name, with_states, robo
             path, name, group["obs"], actions, action_space_name, robots
         )
     rewards = (
-        _checked(path, name, "rewards", group["rewards"][()], n)
+        checked_values(path, name, "rewards", group["rewards"][()], n)
         if "rewards" in group
         else np.zeros(n, np.float32)
     )
     dones = (
-        _checked(path, name, "dones", group["dones"][()], n)
+        checked_values(path, name, "dones", group["dones"][()], n)
         if "dones" in group
         else np.zeros(n, np.int64)
     )
@@ -316,7 +320,8 @@ def _read_demo(path, group, name, obs_keys, action_space_name, with_states, robo
     if with_states:
         if "states" not in group:
             raise dataset_error(path, name, "states", "missing dataset 'states'")
-        states = _checked(path, name, "states", group["states"][()], n, keep_precision=True)
+        stored = read_dataset(path, name, "states", group["states"])
+        states = checked_values(path, name, "states", stored, n, keep_precision=True)
     model = group.attrs.get("model_file")
     return Episode(
         obs=obs,
@@ -329,36 +334,6 @@ def _read_demo(path, group, name, obs_keys, action_space_name, with_states, robo
     )
 
 
-def _read_actions(path, group, name) -> np.ndarray:
-    """A demo's ``actions`` as float32 ``[T, A]``, checked: numeric, non-empty, finite, as long
-    as its ``num_samples`` says."""
-    actions = np.asarray(group["actions"][()])
-    if actions.dtype.kind not in "fiu":
-        raise dataset_error(
-            path, name, "actions", f"expected a float array, got dtype {actions.dtype}"
-        )
-    actions = actions.astype(np.float32)
-    if actions.ndim != 2 or len(actions) == 0:
-        raise dataset_error(
-            path,
-            name,
-            "actions",
-            f"expected a non-empty [T, A] array, got shape {list(actions.shape)}",
-        )
-    if not np.isfinite(actions).all():
-        step = int(np.nonzero(~np.isfinite(actions).all(axis=1))[0][0])
-        raise dataset_error(path, name, "actions", f"NaN or inf at step {step}")
-    declared = group.attrs.get("num_samples")
-    if declared is not None and int(declared) != len(actions):
-        raise dataset_error(
-            path,
-            name,
-            "num_samples",
-            f"attribute says {int(declared)} steps, 'actions' has {len(actions)}",
-        )
-    return actions
-
-
 def _read_observations(path, group, name, obs_keys, action_space_name, n) -> dict:
     """A demo's observations ``obs_keys`` (all with ``None``) by robosuite's names, each checked
     against the ``n`` steps; the anchor may be missing when it can be derived."""
@@ -367,8 +342,9 @@ def _read_observations(path, group, name, obs_keys, action_space_name, n) -> dic
     obs = {}
     for key in keys:
         if key in stored:
-            value = from_file_layout(key, group["obs"][stored[key]][()])
-            obs[key] = _checked(path, name, f"obs/{stored[key]}", value, n)
+            stored_key = f"obs/{stored[key]}"
+            value = read_dataset(path, name, stored_key, group["obs"][stored[key]])
+            obs[key] = checked_values(path, name, stored_key, from_file_layout(key, value), n)
         elif not (key == ANCHOR_NAME and action_space_name is not None):
             raise dataset_error(
                 path,
@@ -377,20 +353,3 @@ def _read_observations(path, group, name, obs_keys, action_space_name, n) -> dic
                 f"missing observation; the demo has {sorted(group['obs'].keys())}",
             )
     return obs
-
-
-def _checked(path, demo, key, value, n, keep_precision: bool = False) -> np.ndarray:
-    value = np.asarray(value)
-    if key.endswith(IMAGE_SUFFIX) and value.dtype != np.uint8:
-        raise dataset_error(path, demo, key, f"expected uint8 images, got dtype {value.dtype}")
-    if value.dtype.kind not in "fiub":
-        raise dataset_error(path, demo, key, f"expected a numeric array, got dtype {value.dtype}")
-    if value.ndim == 0 or len(value) != n:
-        raise dataset_error(
-            path, demo, key, f"has {len(value) if value.ndim else 0} steps, 'actions' has {n}"
-        )
-    if value.dtype.kind == "f" and not np.isfinite(value).all():
-        raise dataset_error(path, demo, key, "contains NaN or inf")
-    if value.dtype.kind == "f" and not keep_precision:
-        value = value.astype(np.float32)
-    return value
