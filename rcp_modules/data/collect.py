@@ -2,11 +2,14 @@
 
     python -m rcp_modules.data.collect env=Lift n=100 out=demos/lift.hdf5 [cameras=[agentview]]
         [image_size=84] [seed=0] [workers=1] [horizon=null] [max_attempts=null]
-        [action_space=joint_position|osc_delta]
+        [action_space=joint_position|osc_delta] [operators=scripted|mixed]
 
 Only successful episodes are kept; attempts continue (seeds ``seed, seed+1, ...``) until ``n``
 are recorded or ``max_attempts`` (default ``2*n + 10``) is spent. Demo seeds start at ``seed``;
 evaluation uses seeds from :data:`~rcp_modules.seeds.EVAL_SEED_OFFSET` on, which demos never reach.
+``operators=mixed`` demonstrates each seed with one of six operator profiles in turn
+(:mod:`~rcp_modules.data.operators`); each demo records its profile in its attributes and is
+listed under its skill's and its operator's filter keys (``mask/okay``, ``mask/operator_okay_1``).
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from tqdm import tqdm
 
 from rcp_modules.data.env_meta import ANCHORS, anchor_definition, make_env_args
 from rcp_modules.data.experts import EXPERTS, make_expert
+from rcp_modules.data.operators import OPERATORS, OperatorProfile, operator_for, operator_sets
 from rcp_modules.data.robomimic import Episode, RobomimicWriter
 from rcp_modules.envs import RobosuiteEnv
 from rcp_modules.envs.robosuite_env import default_horizon, robot_count
@@ -34,6 +38,7 @@ from rcp_modules.seeds import EVAL_SEED_OFFSET
 __all__ = [
     "CollectConfig",
     "collect",
+    "demonstrator_attrs",
     "env_args",
     "file_meta",
     "main",
@@ -60,6 +65,7 @@ class CollectConfig:
     horizon: int | None = None
     max_attempts: int | None = None
     valid_fraction: float = 0.1
+    operators: str = "scripted"  # scripted | mixed (rcp_modules.data.operators)
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -71,6 +77,8 @@ class CollectConfig:
             raise ValueError(
                 f"action_space={self.action_space!r}; expected one of {sorted(ANCHORS)}"
             )
+        if self.operators not in OPERATORS:
+            raise ValueError(f"operators={self.operators!r}; expected one of {operator_sets()}")
         if self.n < 1:
             raise ValueError(f"n must be >= 1, got {self.n}")
         if self.workers < 1:
@@ -94,11 +102,14 @@ def make_env(config: CollectConfig) -> RobosuiteEnv:
     )
 
 
-def record_episode(env: RobosuiteEnv, seed: int) -> Episode | None:
-    """One expert episode from the seeded reset; ``None`` when it does not succeed."""
+def record_episode(
+    env: RobosuiteEnv, seed: int, operator: OperatorProfile | None = None
+) -> Episode | None:
+    """One expert episode from the seeded reset (as ``operator`` demonstrates it, if given);
+    ``None`` when it does not succeed."""
     env.set_seed(seed)
     start = env.reset()
-    expert = make_expert(env, np.random.default_rng(seed))
+    expert = make_expert(env, np.random.default_rng(seed), operator)
     expert.reset()
     states = []
 
@@ -121,8 +132,21 @@ def record_episode(env: RobosuiteEnv, seed: int) -> Episode | None:
         dones=rollout["next", "done"].squeeze(-1).numpy().astype(np.int64),
         states=np.stack(states),
         model_file=env.robosuite_env.sim.model.get_xml(),
-        attrs={"seed": seed},
+        attrs={"seed": seed, **demonstrator_attrs(expert)},
     )
+
+
+def demonstrator_attrs(expert) -> dict:
+    """What a demo records of its operator: the profile, the strategy, the missed grasps and
+    pauses it made (nothing for the scripted experts' own draws)."""
+    if expert.operator is None:
+        return {}
+    return {
+        **expert.operator.to_attrs(),
+        "strategy": expert.strategy,
+        "missed_grasps": expert.missed_grasps,
+        "pauses": expert.pauses,
+    }
 
 
 def restore_state(env: RobosuiteEnv, state: np.ndarray) -> None:
@@ -155,7 +179,7 @@ def replay_episode(env: RobosuiteEnv, states: np.ndarray, actions: np.ndarray) -
 def _record_seeds(config: CollectConfig, seeds: Sequence[int]) -> list[Episode | None]:
     env = make_env(config)
     try:
-        return [record_episode(env, s) for s in seeds]
+        return [record_episode(env, s, operator_for(config.operators, s)) for s in seeds]
     finally:
         env.close()
 
@@ -168,7 +192,7 @@ def _attempts(config: CollectConfig) -> Iterator[tuple[int, Episode | None]]:
         env = make_env(config)
         try:
             for s in seeds:
-                yield s, record_episode(env, s)
+                yield s, record_episode(env, s, operator_for(config.operators, s))
         finally:
             env.close()
         return
@@ -210,10 +234,11 @@ def collect(config: CollectConfig) -> Path:
     attempts = 0
     with RobomimicWriter(out, env_args(config), config.valid_fraction, file_meta(config)) as writer:
         kept = 0
-        for _, episode in _attempts(config):
+        for seed, episode in _attempts(config):
             attempts += 1
             if episode is not None:
-                writer.add(episode)
+                operator = operator_for(config.operators, seed)
+                writer.add(episode, filter_keys=operator.filter_keys if operator else ())
                 kept += 1
                 bar.update(1)
             bar.set_postfix(attempts=attempts, success=f"{kept / attempts:.0%}")

@@ -102,10 +102,14 @@ class RobomimicWriter:
         self.valid_fraction = valid_fraction
         self.masks = None if masks is None else {k: list(v) for k, v in masks.items()}
         self._names: list[str] = []
+        self._filter_keys: dict[str, list[str]] = {}
         self._total = 0
 
-    def add(self, episode: Episode, name: str | None = None) -> str:
-        """Write ``episode`` as ``name`` (default ``demo_<number of demos so far>``)."""
+    def add(
+        self, episode: Episode, name: str | None = None, filter_keys: Sequence[str] = ()
+    ) -> str:
+        """Write ``episode`` as ``name`` (default ``demo_<number of demos so far>``), listed also
+        under each of ``filter_keys`` (``mask/<key>``, beside the train/valid split)."""
         if len(episode) == 0:
             raise ValueError("cannot write an empty episode")
         name = f"demo_{len(self._names)}" if name is None else name
@@ -135,6 +139,8 @@ class RobomimicWriter:
         if episode.states is not None:
             group.create_dataset("states", data=np.asarray(episode.states, dtype=np.float64))
         self._names.append(name)
+        for key in filter_keys:
+            self._filter_keys.setdefault(key, []).append(name)
         self._total += len(episode)
         return name
 
@@ -146,6 +152,7 @@ class RobomimicWriter:
         if masks is None:
             split = len(self._names) - round(len(self._names) * self.valid_fraction)
             masks = {"train": self._names[:split], "valid": self._names[split:]}
+        masks = {**masks, **self._filter_keys}
         unknown = sorted({n for names in masks.values() for n in names} - set(self._names))
         if unknown:
             self.abort()
@@ -331,6 +338,11 @@ def _read_demo(path, group, name, obs_keys, action_space_name, with_states, robo
         states=states,
         model_file=model if isinstance(model, str) or model is None else model.decode(),
         name=name,
+        attrs={
+            key: value.item() if isinstance(value, np.generic) else value
+            for key, value in group.attrs.items()
+            if key not in ("model_file", "num_samples")
+        },
     )
 
 

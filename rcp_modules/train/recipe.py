@@ -144,6 +144,7 @@ def ensure_demos(cfg: DictConfig, progress: bool) -> Path:
                     workers=workers(cfg, cfg.data.workers),
                     horizon=cfg.env.horizon,
                     valid_fraction=cfg.data.valid_fraction,
+                    operators=cfg.data.get("operators", "scripted"),
                     progress=progress,
                 )
             )

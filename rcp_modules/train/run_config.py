@@ -156,7 +156,9 @@ def demo_file(cfg: DictConfig) -> Path:
     images = f"_{cfg.obs.image_size}px" + ("_fast" if fast_render(cfg) else "")
     images = images if cfg.obs.cameras else ""
     space = "" if cfg.env.action_space == "joint_position" else f"_{cfg.env.action_space}"
-    name = f"{cfg.env.name}_{cfg.env.robot}{space}_{cfg.data.n_demos}_{cams}{images}_h{cfg.env.horizon}_valid{cfg.data.valid_fraction}_seed{cfg.data.seed}"
+    operators = cfg.data.get("operators", "scripted")
+    demos = f"{cfg.data.n_demos}" + ("" if operators == "scripted" else f"_{operators}")
+    name = f"{cfg.env.name}_{cfg.env.robot}{space}_{demos}_{cams}{images}_h{cfg.env.horizon}_valid{cfg.data.valid_fraction}_seed{cfg.data.seed}"
     return Path(cfg.data.cache_dir) / f"{name}.hdf5"
 
 

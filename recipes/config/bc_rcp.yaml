@@ -1,4 +1,5 @@
 # python recipes/bc_rcp.py env=Lift  (groups: env=Lift|Stack|PickPlaceCan|Square|TwoArmLift|TwoArmHandover, model=small|base|large,
+#                                     data=scripted|mh (one scripted operator | six of mixed skill),
 #                                     obs=state|rgb|rgb_agentview|rgb224, logger=csv|wandb,
 #                                     train=state|rgb|rgb_agentview: picked by obs unless given,
 #                                     train/rgb/<env>.yaml: a task's camera schedule,
@@ -9,6 +10,7 @@ defaults:
   - obs: state
   - logger: csv
   - _self_
+  - data: scripted  # data=mh: six operators of mixed skill, 300 demos (data/mh.yaml)
   - optional train: ${obs}  # train/<obs>.yaml: an observation set's own schedule, if it has one
 
 seed: 42  # paper A.1

@@ -17,6 +17,7 @@ from rcp_modules.data.experts.pick_place import PickPlaceCanExpert
 from rcp_modules.data.experts.stack import StackExpert
 from rcp_modules.data.experts.two_arm_handover import TwoArmHandoverExpert
 from rcp_modules.data.experts.two_arm_lift import TwoArmLiftExpert
+from rcp_modules.data.operators import OperatorProfile
 
 __all__ = ["EXPERTS", "ScriptedExpert", "make_expert"]
 
@@ -30,10 +31,13 @@ EXPERTS: dict[str, type[ScriptedExpert]] = {
 }
 
 
-def make_expert(env, rng: np.random.Generator) -> ScriptedExpert:
-    """The scripted expert of ``env``'s task, drawing its episode's variations from ``rng``."""
+def make_expert(
+    env, rng: np.random.Generator, operator: OperatorProfile | None = None
+) -> ScriptedExpert:
+    """The scripted expert of ``env``'s task, drawing its episode's variations from ``rng`` (within
+    ``operator``'s ranges, and with its strategy and mistakes, when given)."""
     if env.task not in EXPERTS:
         raise ValueError(
             f"no scripted expert for task {env.task!r}; experts exist for {sorted(EXPERTS)}"
         )
-    return EXPERTS[env.task](env, rng)
+    return EXPERTS[env.task](env, rng, operator)

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from robosuite.utils.control_utils import orientation_error
+
+from rcp_modules.data.operators import OperatorProfile
 
 __all__ = [
     "ScriptedExpert",
@@ -51,12 +53,24 @@ class Waypoint:
     hold: int = 0  # steps to stay once reached (e.g. while the gripper closes)
     max_steps: int = 120
     orientations: np.ndarray | None = None  # two-arm experts: [arms, 3, 3] targets (None: yaws)
+    role: str = ""  # "grasp": the descent onto the object, where an operator's first grasp may miss
 
 
 class ScriptedExpert:
-    """Base expert: follows a list of waypoints with differential inverse kinematics."""
+    """Base expert: follows a list of waypoints with differential inverse kinematics.
 
-    def __init__(self, env, rng: np.random.Generator) -> None:
+    With an ``operator`` (:mod:`~rcp_modules.data.operators`), its speed and noise come from the
+    operator's ranges, its plan follows the operator's strategy (one of the task's
+    ``STRATEGIES``), and the plan gains the operator's pauses and, at times, a first grasp that
+    closes beside the object (``miss_direction``) before the planned one.
+    """
+
+    STRATEGIES: tuple[str, ...] = ("default",)
+    """The task's distinct ways of doing it (approach, grasp point); the first is the default."""
+
+    def __init__(
+        self, env, rng: np.random.Generator, operator: OperatorProfile | None = None
+    ) -> None:
         if env.action_space_name not in ("joint_position", "osc_delta"):
             raise ValueError(
                 f"scripted experts act in 'joint_position' or 'osc_delta', "
@@ -65,9 +79,18 @@ class ScriptedExpert:
         self.env = env
         self.sim = env.robosuite_env.sim
         self.rng = rng
+        self.operator = operator
         self.controller = env.robosuite_env.robots[0].part_controllers["right"]
-        self.speed = rng.uniform(0.008, 0.016)  # metres per step
-        self.noise = rng.uniform(0.0, 0.002)  # metres, on each step's Cartesian target
+        speed, noise = (0.008, 0.016), (0.0, 0.002)
+        if operator is not None:
+            speed, noise = operator.speed, operator.noise
+        self.speed = rng.uniform(*speed)  # metres per step
+        self.noise = rng.uniform(*noise)  # metres, on each step's Cartesian target
+        self.strategy = self.STRATEGIES[
+            (operator.strategy if operator else 0) % len(self.STRATEGIES)
+        ]
+        self.missed_grasps = 0
+        self.pauses = 0
         self.controller.update(force=True)
         self.down = self.controller.ref_ori_mat.copy()
         self.yaw = 0.0
@@ -80,10 +103,61 @@ class ScriptedExpert:
         self.controller.update(force=True)
         self.down = self.controller.ref_ori_mat.copy()
         self.plan = self.make_plan()
+        if self.operator is not None:
+            self.plan = self.as_operator(self.plan)
         self._index, self._held, self._steps = 0, 0, 0
 
     def make_plan(self) -> list[Waypoint]:
         raise NotImplementedError
+
+    def as_operator(self, plan: list[Waypoint]) -> list[Waypoint]:
+        """``plan`` as the operator carries it out: perhaps a missed first grasp, and pauses."""
+        operator = self.operator
+        if self.rng.random() < operator.failed_grasp_chance:
+            plan = self.with_missed_grasp(plan)
+        paused = []
+        for wp in plan:
+            if self.rng.random() < operator.pause_chance:
+                low, high = operator.pause_steps
+                wp = replace(wp, hold=wp.hold + int(self.rng.integers(low, high + 1)))
+                self.pauses += 1
+            paused.append(wp)
+        return paused
+
+    def with_missed_grasp(self, plan: list[Waypoint]) -> list[Waypoint]:
+        """``plan`` with a first grasp beside the object before its ``"grasp"`` waypoint: down
+        beside it, close on nothing, open, rise, then the planned approach again."""
+        index = next((i for i, wp in enumerate(plan) if wp.role == "grasp"), 0)
+        if index == 0:
+            return plan  # no approach before a grasp: nothing to retry from
+        approach, grasp = plan[index - 1], plan[index]
+        miss = self.rng.uniform(0.055, 0.07)
+        rise = self.rng.uniform(0.04, 0.07)
+        direction = []  # fixed where the missed descent starts
+
+        def beside() -> np.ndarray:
+            if not direction:
+                direction.append(self.miss_direction())
+            return grasp.position() + miss * direction[0]
+
+        missed = [
+            replace(grasp, position=beside, role="missed"),
+            replace(
+                grasp, position=beside, gripper=CLOSE, hold=int(self.rng.integers(12, 17)), role=""
+            ),
+            replace(grasp, position=beside, gripper=OPEN, tolerance=0.02, hold=4, role=""),
+            replace(grasp, position=lambda: beside() + [0, 0, rise], tolerance=0.015, role=""),
+            approach,
+        ]
+        self.missed_grasps += 1
+        return [*plan[:index], *missed, *plan[index:]]
+
+    def miss_direction(self) -> np.ndarray:
+        """Where a missed grasp lands: across the fingers' closing axis, horizontally, towards
+        the robot (whose base is at -x), so that the open fingers come down clear of the object."""
+        across = np.array(self.controller.ref_ori_mat)[:, 1] * [1, 1, 0]
+        across /= max(np.linalg.norm(across), 1e-9)
+        return -across if across[0] > 0 else across
 
     def body_pos(self, body_id: int) -> np.ndarray:
         return np.array(self.sim.data.body_xpos[body_id])

@@ -18,7 +18,9 @@ class LiftExpert(ScriptedExpert):
         start = self.body_pos(cube)
         return [
             Waypoint(lambda: self.body_pos(cube) + [0, 0, above], OPEN, tolerance=0.015),
-            Waypoint(lambda: self.body_pos(cube) + [0, 0, depth], OPEN, tolerance=0.006),
+            Waypoint(
+                lambda: self.body_pos(cube) + [0, 0, depth], OPEN, tolerance=0.006, role="grasp"
+            ),
             Waypoint(
                 lambda: self.body_pos(cube) + [0, 0, depth],
                 CLOSE,

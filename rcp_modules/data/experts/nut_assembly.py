@@ -62,7 +62,13 @@ class YawWaypoint(Waypoint):
 
 class SquareNutExpert(ScriptedExpert):
     """Grasp the handle across its width, carry the nut's hole over the peg with its faces on
-    the peg's, and lower it down the peg."""
+    the peg's, and lower it down the peg.
+
+    Strategies: ``mid`` grasps the handle near its middle from a low approach and carries the
+    nut low; ``tip`` comes down from higher, grasps the handle near its tip and carries it high.
+    """
+
+    STRATEGIES = ("mid", "tip")
 
     def make_plan(self) -> list[Waypoint]:
         env = self.env.robosuite_env
@@ -72,10 +78,16 @@ class SquareNutExpert(ScriptedExpert):
         self.turn_rate = self.rng.uniform(0.05, 0.08)  # radians per step
         self.grasp_yaw, self.place_yaw = grasp_and_place_yaws(self.nut_yaw())
         self.peg_top = self.body_pos(self.peg)[2] + self.sim.model.geom_size[self.peg_geom(), 2]
-        above = self.rng.uniform(0.06, 0.1)
-        depth = self.rng.uniform(0.0, 0.004)
-        outward = self.rng.uniform(0.006, 0.012)
-        carry = self.peg_top + self.rng.uniform(0.04, 0.07)
+        if self.strategy == "mid":
+            above = self.rng.uniform(0.06, 0.1)
+            depth = self.rng.uniform(0.0, 0.004)
+            outward = self.rng.uniform(0.006, 0.012)
+            carry = self.peg_top + self.rng.uniform(0.04, 0.07)
+        else:
+            above = self.rng.uniform(0.12, 0.16)
+            depth = self.rng.uniform(0.0, 0.004)
+            outward = self.rng.uniform(0.014, 0.018)
+            carry = self.peg_top + self.rng.uniform(0.08, 0.11)
         seated = env.table_offset[2] + self.rng.uniform(0.02, 0.03)
         return [
             YawWaypoint(
@@ -90,6 +102,7 @@ class SquareNutExpert(ScriptedExpert):
                 OPEN,
                 tolerance=0.006,
                 yaw=self.handle_yaw,
+                role="grasp",
             ),
             YawWaypoint(
                 lambda: self.grasp_pos(outward) + [0, 0, depth],
@@ -115,6 +128,11 @@ class SquareNutExpert(ScriptedExpert):
                 yaw=self.placing_yaw,
             ),
         ]
+
+    def miss_direction(self) -> np.ndarray:
+        """Outward along the handle: a missed grasp closes beyond its tip, clear of the nut."""
+        axis = self.body_mat(self.nut)[:, 0] * [1, 1, 0]
+        return axis / max(np.linalg.norm(axis), 1e-9)
 
     def peg_geom(self) -> int:
         return int(self.sim.model.body_geomadr[self.peg])

@@ -6,6 +6,7 @@ import numpy as np
 from robosuite.utils.control_utils import orientation_error
 
 from rcp_modules.data.experts.base import ScriptedExpert, yaw_matrix
+from rcp_modules.data.operators import OperatorProfile
 
 __all__ = ["ALIGNED", "TwoArmExpert"]
 
@@ -23,8 +24,10 @@ class TwoArmExpert(ScriptedExpert):
     per arm).
     """
 
-    def __init__(self, env, rng: np.random.Generator) -> None:
-        super().__init__(env, rng)
+    def __init__(
+        self, env, rng: np.random.Generator, operator: OperatorProfile | None = None
+    ) -> None:
+        super().__init__(env, rng, operator)
         self.controllers = [robot.part_controllers["right"] for robot in env.robosuite_env.robots]
         self.downs = self.orientations()
         self.yaws = np.zeros(len(self.controllers))
