@@ -249,7 +249,8 @@ def test_the_decay_is_resolved_for_each_runs_chunk_length():
     )  # large is a depth-3 tree, H = 64
     assert RECIPE_CONFIGS.evaluation_for(["model.horizon=64", "eval.decay=0.1"])["decay"] == 0.1
     saved = json.loads((ROOT / "docs" / "results" / "success.json").read_text())
-    assert all(recorded_evaluation(r) == report for r in saved["cells"])
+    for cell in saved["cells"]:  # RCP's and ACT's as ``report``; DP's its own (open loop, DDIM-10)
+        assert recorded_evaluation(cell) == RECIPE_CONFIGS.evaluation_for((), cell["policy"])
 
 
 def test_a_cell_trained_with_another_default_is_trained_again(tmp_path):

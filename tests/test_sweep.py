@@ -190,7 +190,13 @@ def test_each_sweeps_default_is_the_recipes_own_value():
     defaults = {
         name: default_value(sweep, "Square", RECIPE_CONFIGS) for name, sweep in SWEEPS.items()
     }
-    assert defaults == {"horizon": 16, "demos": 100, "preset": "small", "segment_ratio": 0.8}
+    assert defaults == {
+        "horizon": 16,
+        "demos": 100,
+        "preset": "small",
+        "segment_ratio": 0.8,
+        "budget": 6000,
+    }  # Square trains 6000 steps (train/state/Square.yaml): its budget sweep's 1x
     assert (
         default_value(replace(SWEEPS["horizon"], values=(32, 64)), "Square", RECIPE_CONFIGS) is None
     )

@@ -26,6 +26,7 @@ from omegaconf import OmegaConf
 
 from rcp_modules.benchmarking import machine
 from rcp_modules.experiments.cells import Cell, cell_record, run_subprocess
+from rcp_modules.experiments.failure_stages import failure_taxonomy
 from rcp_modules.experiments.grid_report import (
     recorded_evaluation,
     save_success_figure,
@@ -319,6 +320,7 @@ class Grid:
             "overrides": self.overrides,
             "groups": summarize(records),
             "paired": paired_against_baselines(records),
+            "failures": failure_taxonomy(records, self.tasks),
             **({"goals": self.goals(records)} if self.targets is not None else {}),
             "cells": records,
             "outdated": outdated,

@@ -12,6 +12,7 @@ from typing import Any
 
 from rcp_modules.baselines.registry import policy_names
 from rcp_modules.benchmarking import markdown_table
+from rcp_modules.experiments.failure_stages import taxonomy_markdown
 from rcp_modules.experiments.statistics import in_order
 
 __all__ = [
@@ -190,6 +191,7 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         f"(`python benchmarks/success.py` reruns the missing ones).\n\n"
         f"{groups_markdown(summary['groups'])}\n\n"
         f"{paired_markdown(summary['paired'])}"
+        f"{taxonomy_markdown(summary.get('failures', []))}"
         f"{goals_markdown(summary.get('goals'))}"
         f"{commands_markdown(summary)}"
     )
