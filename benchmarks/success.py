@@ -4,6 +4,7 @@ Run from the repository root (hours on the 2-core machine; it resumes where it s
 
     nohup python benchmarks/success.py > outputs/success.log 2>&1 &
     python benchmarks/success.py --tasks Lift --seeds 0 --dry-run     # the commands only
+    python benchmarks/success.py --hard --policies rcp act dp   # Square-MH, PickPlaceCan-MH, TwoArmHandover
     python benchmarks/success.py --eval-seeds tuning --name tuning_lr1e-4 train.lr=1e-4
     python benchmarks/success.py --eval-seeds tuning --name tuning_receding \
         --checkpoints-from tuning eval.execution=receding     # the same weights, evaluated again
@@ -29,6 +30,11 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIG_DIR = ROOT / "recipes" / "config"
 TASKS = ("Lift", "Stack", "PickPlaceCan", "Square", "TwoArmLift")
 """The report grid's tasks, in the order its tables list them."""
+HARD_TASKS = ("Square-MH", "PickPlaceCan-MH", "TwoArmHandover")
+"""The hard set (``--hard``): long-horizon two-arm work and demos of mixed skill; TwoArmTransport
+joins once it has a scripted expert."""
+HARD_OVERRIDES = ("eval.reward_shaping=true",)
+"""The hard set's cells record each episode's largest shaped reward: where each failure stopped."""
 SEEDS = (0, 1, 2)
 """The report grid's training seeds: a goal is complete once all of them are in."""
 POLICIES = ("rcp", "act")
@@ -39,12 +45,19 @@ TARGETS = {
 }
 """The report grid's goals for each policy's mean success over training seeds, beside RCP >= each
 other policy."""
+HARD_TARGETS = {"rcp": {"TwoArmHandover": 0.5, "Square-MH": 0.8}}
+"""The hard set's goals, beside RCP >= each other policy."""
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("overrides", nargs="*", help="hydra overrides given to every cell")
-    parser.add_argument("--tasks", nargs="+", default=list(TASKS))
+    parser.add_argument("--tasks", nargs="+", default=None, help="default: TASKS (HARD_TASKS)")
+    parser.add_argument(
+        "--hard",
+        action="store_true",
+        help="the hard set: HARD_TASKS with shaped rewards recorded, summary docs/results/hard.*",
+    )
     parser.add_argument("--policies", nargs="+", default=list(POLICIES), choices=policy_names())
     parser.add_argument("--seeds", nargs="+", type=int, default=list(SEEDS))
     parser.add_argument("--episodes", type=int, default=50)
@@ -75,8 +88,11 @@ def main() -> None:
         help="rewrite the summary from the finished cells, run nothing",
     )
     args = parser.parse_intermixed_args()  # overrides may come before or after the options
-    name = args.name or ("success" if args.eval_seeds == "report" else "tuning")
-    report = name == "success" and args.eval_seeds == "report" and not args.overrides
+    default_name = "hard" if args.hard else "success"
+    name = args.name or (default_name if args.eval_seeds == "report" else f"{default_name}_tuning")
+    name = "tuning" if name == "success_tuning" else name
+    report = name == default_name and args.eval_seeds == "report" and not args.overrides
+    tasks = HARD_TASKS if args.hard else TASKS
     grid = Grid(
         ROOT,
         args.out / name,
@@ -84,15 +100,15 @@ def main() -> None:
         RecipeConfigs(args.config_dir),
         episodes=args.episodes,
         seed_offset=SEED_OFFSETS[args.eval_seeds],
-        overrides=args.overrides,
+        overrides=[*(HARD_OVERRIDES if args.hard else ()), *args.overrides],
         title=f"{' vs '.join(p.upper() for p in args.policies)} ({name})",
         threads=args.threads,
         checkpoints_from=args.out / args.checkpoints_from if args.checkpoints_from else None,
-        targets=TARGETS if report else None,
+        targets=(HARD_TARGETS if args.hard else TARGETS) if report else None,
         goal_seeds=SEEDS,
-        tasks=TASKS,
+        tasks=tasks,
     )
-    todo = cells(args.tasks, args.policies, args.seeds)
+    todo = cells(args.tasks or list(tasks), args.policies, args.seeds)
     if args.dry_run:
         for cell in todo:
             state = "finished" if grid.finished(cell) else "to run"

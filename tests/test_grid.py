@@ -102,6 +102,16 @@ def test_cells_are_seed_major_and_policies_checked():
         cells(["Lift"], ["bc"], [0])
 
 
+def test_a_task_variant_runs_its_env_with_its_demos():
+    """``Square-MH``: Square on the six operators' demos, trained as the recipe composes it."""
+    square_mh = Cell("Square-MH", "dp", 0)
+    argv = square_mh.command("runs/x", 50, 1_000_000)
+    assert argv[:3] == ["recipes/bc_diffusion.py", "env=Square", "data=mh"]
+    assert Cell("Lift", "rcp", 0).command("runs/y", 50, 1)[1] == "env=Lift"
+    training = RECIPE_CONFIGS.training_for("dp", argv[1:])
+    assert training["data"]["operators"] == "mixed" and training["train"]["steps"] == 6000
+
+
 def test_a_cell_runs_the_recipes_own_command():
     argv = Cell("Square", "act", 2).command(
         "outputs/g/Square_act_seed2", 50, 2_000_000, ["train.lr=1e-4"]

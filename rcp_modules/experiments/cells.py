@@ -15,7 +15,16 @@ from typing import Any
 from rcp_modules.baselines.registry import family, policy_names
 from rcp_modules.experiments.grid_report import recorded_evaluation
 
-__all__ = ["RECORD_KEYS", "Cell", "cell_record", "cells", "run_subprocess", "shaped_rewards"]
+__all__ = [
+    "RECORD_KEYS",
+    "TASK_VARIANTS",
+    "Cell",
+    "cell_record",
+    "cells",
+    "run_subprocess",
+    "shaped_rewards",
+    "task_overrides",
+]
 
 RECORD_KEYS = (
     "evaluation",
@@ -32,9 +41,23 @@ RECORD_KEYS = (
 """The entries of a cell's ``results.json`` that its record keeps."""
 
 
+TASK_VARIANTS: dict[str, tuple[str, ...]] = {
+    "Square-MH": ("env=Square", "data=mh"),
+    "PickPlaceCan-MH": ("env=PickPlaceCan", "data=mh"),
+}
+"""Grid tasks that are an ``env=`` config with other demos: the recipe overrides each stands for
+(``-MH``: robomimic's multi-human sets, here six scripted operators of mixed skill)."""
+
+
+def task_overrides(task: str) -> list[str]:
+    """The recipe overrides that select ``task``: its variant's, or ``env=<task>``."""
+    return list(TASK_VARIANTS.get(task, (f"env={task}",)))
+
+
 @dataclass(frozen=True)
 class Cell:
-    """One run of the grid: a task (``env=`` config name), a policy and a training seed."""
+    """One run of the grid: a task (an ``env=`` config name or a :data:`TASK_VARIANTS` name), a
+    policy and a training seed."""
 
     task: str
     policy: str
@@ -51,7 +74,7 @@ class Cell:
         family's recipe script, relative to the checkout."""
         return [
             f"recipes/{family(self.policy).recipe}.py",
-            f"env={self.task}",
+            *task_overrides(self.task),
             f"seed={self.seed}",
             f"eval.episodes={episodes}",
             f"eval.seed_offset={seed_offset}",

@@ -43,7 +43,9 @@ _PICK_AND_PLACE = (
 
 STAGES: dict[str, tuple[Stage, ...]] = {
     "PickPlaceCan": _PICK_AND_PLACE,
+    "PickPlaceCan-MH": _PICK_AND_PLACE,
     "Square": _PICK_AND_PLACE,
+    "Square-MH": _PICK_AND_PLACE,
     "TwoArmHandover": (
         Stage("arm 0 reaching", -1.0),
         Stage("arm 0 grasped", 0.249),
@@ -51,7 +53,7 @@ STAGES: dict[str, tuple[Stage, ...]] = {
         Stage("both grasping", 0.74),
     ),
 }
-"""The stages of each grid task (by its ``env=`` name) with a staged shaped reward, in order."""
+"""The stages of each grid task (its ``env=`` name or variant) with a staged shaped reward, in order."""
 
 
 def furthest_stage(task: str, max_reward: float) -> str:
