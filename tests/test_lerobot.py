@@ -12,9 +12,16 @@ LeRobotDataset = pytest.importorskip(
     reason="the lerobot package is not installed (bash scripts/install_lerobot.sh)",
 ).LeRobotDataset
 
+from hydra import compose, initialize_config_dir  # noqa: E402
+
+from rcp_modules.data.anchors import RECORDED  # noqa: E402
+from rcp_modules.data.buffer import load_windows  # noqa: E402
+from rcp_modules.data.collect import CollectConfig, env_args  # noqa: E402
 from rcp_modules.data.lerobot import ROBOSUITE_META, read_lerobot, write_lerobot  # noqa: E402
-from rcp_modules.data.robomimic import read_robomimic  # noqa: E402
+from rcp_modules.data.robomimic import RobomimicWriter, read_robomimic  # noqa: E402
+from rcp_modules.train import recipe  # noqa: E402
 from tests.helpers import episode, write  # noqa: E402
+from tests.test_recipe import ROOT, recipe_command  # noqa: E402
 
 
 @pytest.fixture(autouse=True)
@@ -58,26 +65,35 @@ def test_our_file_converted_loads_in_lerobot_with_our_frames_fps_features_and_ep
         write_lerobot(source, out)
 
 
-def test_a_dataset_written_by_lerobot_itself_reads_as_our_episodes(tmp_path):
+def lerobots_own_dataset(root, lengths=(6, 3), image=True):
+    """A dataset written by LeRobot's own ``LeRobotDataset.create``/``add_frame``, not by ours."""
     features = {
         "observation.state": {"dtype": "float32", "shape": (9,), "names": None},
-        "observation.images.front": {"dtype": "image", "shape": (6, 4, 3), "names": ["height", "width", "channels"]},
         "action": {"dtype": "float32", "shape": (7,), "names": None},
-    }  # fmt: skip
-    theirs = LeRobotDataset.create(
-        "local/theirs", fps=10, features=features, root=tmp_path / "d", use_videos=False
-    )
+    }
+    if image:
+        features["observation.images.front"] = {
+            "dtype": "image", "shape": (6, 4, 3), "names": ["height", "width", "channels"]
+        }  # fmt: skip
+    theirs = LeRobotDataset.create("local/theirs", fps=10, features=features, root=root, use_videos=False)  # fmt: skip
     rng = np.random.default_rng(0)
-    for length in (6, 3):
+    for length in lengths:
         for _ in range(length):
-            theirs.add_frame({
+            frame = {
                 "observation.state": rng.normal(size=9).astype(np.float32),
-                "observation.images.front": rng.integers(0, 256, (6, 4, 3), dtype=np.uint8),
                 "action": rng.normal(size=7).astype(np.float32),
                 "task": "push the block",
-            })  # fmt: skip
+            }
+            if image:
+                frame["observation.images.front"] = rng.integers(0, 256, (6, 4, 3), dtype=np.uint8)
+            theirs.add_frame(frame)
         theirs.save_episode()
     theirs.finalize()
+    return root
+
+
+def test_a_dataset_written_by_lerobot_itself_reads_as_our_episodes(tmp_path):
+    lerobots_own_dataset(tmp_path / "d")
     ours = read_lerobot(tmp_path / "d")
     assert [len(e) for e in ours] == [6, 3] and [e.name for e in ours] == ["episode_0", "episode_1"]
     assert sorted(ours[0].obs) == ["front_image", "state"]
@@ -92,3 +108,46 @@ def test_a_dataset_written_by_lerobot_itself_reads_as_our_episodes(tmp_path):
         (loaded[0]["observation.images.front"].numpy() * 255).round().astype(np.uint8)
     )  # [3, H, W]
     np.testing.assert_array_equal(ours[0].obs["front_image"][0], image)
+
+
+def recipe_config(tmp_path, *overrides):
+    with initialize_config_dir(str(ROOT / "recipes" / "config"), version_base=None):
+        return compose("bc_rcp", [*overrides, f"data.cache_dir={tmp_path / 'cache'}"])
+
+
+def test_a_converted_dataset_is_a_recipes_data_path_and_one_without_its_env_has_none(tmp_path):
+    source = tmp_path / "demos.hdf5"
+    with RobomimicWriter(source, env_args(CollectConfig(env="Lift"))) as writer:
+        for seed in range(4):
+            writer.add(episode(20, image=False, seed=seed))
+    out = write_lerobot(source, tmp_path / "lerobot")
+    keys = ["env.proprio_keys=[robot0_joint_pos]", "env.object_keys=[object-state]"]
+    plan = recipe.plan_run(recipe_config(tmp_path, f"data.path={out}", *keys), set(keys))
+    converted = recipe.ensure_demos(plan.cfg, progress=False)
+    assert converted.parent == tmp_path / "cache" and plan.cfg.env.name == "Lift"
+    again = recipe.plan_run(recipe_config(tmp_path, f"data.path={out}", *keys), set(keys))
+    assert again.cfg.data.path == str(converted)  # converted once
+    obs_keys = ["robot0_joint_pos", "anchor"]
+    windows = load_windows(converted, 4, "train", obs_keys, "joint_position")
+    assert windows["action_chunk"].shape[1:] == (4, 8)
+    (out / ROBOSUITE_META).unlink()  # now no simulator behind it: nothing to evaluate in
+    plan = recipe.plan_run(recipe_config(tmp_path, f"data.path={out}"))
+    assert plan.cfg.env.name is None and plan.cfg.env.action_space == RECORDED
+
+
+def test_a_dataset_written_by_lerobot_itself_trains_through_the_recipe(tmp_path):
+    root = lerobots_own_dataset(tmp_path / "d", lengths=(20,) * 10, image=False)
+    run_dir = tmp_path / "run"
+    command = recipe_command(
+        tmp_path, run_dir, f"data.path={root}", "train.steps=4", "train.val_every=2",
+        "train.warmup_steps=1",
+    )  # fmt: skip
+    command.remove("env=Lift")
+    done = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "NOTHING WAS EVALUATED" in done.stdout
+    results = json.loads((run_dir / "results.json").read_text())
+    assert results["evaluated"] is False and results["train_steps"] == 4
+    assert results["n_train_windows"] == 180 and results["n_valid_windows"] == 20  # by episode
+    assert {"l1_level0", "l1_level1", "l1_cascade"} <= set(results["validation"])
+    assert results["onnx"]["max_abs_err"] <= 1e-4 and (run_dir / "policy.onnx").is_file()

@@ -16,6 +16,7 @@ came from can be rebuilt.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import os
@@ -27,11 +28,18 @@ import numpy as np
 from PIL import Image
 
 from rcp_modules.data.errors import DatasetError
-from rcp_modules.data.robomimic import Episode, read_env_args, read_masks, read_robomimic
+from rcp_modules.data.robomimic import (
+    Episode,
+    RobomimicWriter,
+    read_env_args,
+    read_masks,
+    read_robomimic,
+)
 from rcp_modules.keys import IMAGE_SUFFIX
 
 __all__ = [
     "ROBOSUITE_META",
+    "as_robomimic",
     "feature_name",
     "is_lerobot_dataset",
     "lerobot_dataset_class",
@@ -186,3 +194,33 @@ def _column(table: Any, feature: str) -> np.ndarray:
         images = [np.asarray(Image.open(io.BytesIO(row["bytes"]))) for row in column.to_pylist()]
         return np.ascontiguousarray(np.moveaxis(np.stack(images), -1, -3)).astype(np.uint8)
     return np.asarray(column.to_pylist())
+
+
+def as_robomimic(
+    root: str | os.PathLike, cache_dir: str | os.PathLike, valid_fraction: float = 0.1
+) -> Path:
+    """The LeRobot dataset at ``root`` as a robomimic file in ``cache_dir`` (written once per
+    version of its ``meta/info.json``), so that the recipes read it as any demo file: its
+    ``env_args`` and filter keys from ``meta/robosuite.json``; without that file, no env (a
+    dataset with no simulator behind it) and the last ``valid_fraction`` of the episodes for
+    validation."""
+    root = Path(root)
+    info = (root / "meta" / "info.json").read_bytes()
+    robosuite = root / ROBOSUITE_META
+    meta = json.loads(robosuite.read_text()) if robosuite.is_file() else {}
+    key = info + json.dumps([meta, valid_fraction], sort_keys=True).encode()
+    out = Path(cache_dir) / f"lerobot_{root.name}_{hashlib.sha1(key).hexdigest()[:10]}.hdf5"
+    if out.is_file():
+        return out
+    episodes = read_lerobot(root)
+    names = [episode.name for episode in episodes]
+    masks = None
+    if meta.get("filter_keys"):
+        masks = {key: [names[i] for i in rows] for key, rows in meta["filter_keys"].items()}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with RobomimicWriter(
+        out, meta.get("env_args", {}), valid_fraction, {"lerobot": str(root)}, masks
+    ) as writer:
+        for episode in episodes:
+            writer.add(episode, episode.name)
+    return out

@@ -5,6 +5,7 @@ and by the same checks again as the reader loads it."""
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -17,9 +18,12 @@ __all__ = ["check_demo_file", "checked_actions", "checked_values"]
 
 def check_demo_file(path: str | os.PathLike | None) -> None:
     """Refuse a demo file HDF5 cannot open, one with no demos, or a demo whose actions or float
-    observations are missing, empty, of the wrong length, NaN or inf; ``None`` (no file) passes."""
+    observations are missing, empty, of the wrong length, NaN or inf; ``None`` (no file) and a
+    LeRobot dataset directory pass."""
     if path is None:
         return
+    if (Path(path) / "meta" / "info.json").is_file():
+        return  # a LeRobot dataset: checked as the recipe converts it (rcp_modules.data.lerobot)
     with open_demo_file(path) as f:
         if "data" not in f:
             raise dataset_error(path, None, "data", "missing group 'data'")

@@ -145,8 +145,11 @@ class RCPLoss(LossModule):
 
     @torch.no_grad()
     def validate(self, tensordict: TensorDictBase) -> dict[str, Tensor]:
-        """The inference path's error: cascade-mode L1 (level-weighted, z-scored, padding left out)."""
-        return {"l1_cascade": self(tensordict, mode=CASCADE)["loss_cascade"]}
+        """The inference path's error: cascade-mode L1 (z-scored, padding left out) per level
+        (``l1_level<i>``) and level-weighted (``l1_cascade``)."""
+        losses = self(tensordict, mode=CASCADE)
+        levels = {name: value for name, value in losses.items() if name.startswith("l1_level")}
+        return {"l1_cascade": losses["loss_cascade"], **levels}
 
     def _segment_loss(
         self, memory: Tensor, anchor: Tensor, actions: Tensor, valid: Tensor

@@ -6,6 +6,11 @@ explicitly must agree with the file; defaults give way to it: the proprio keys r
 for a two-arm file, and observation keys and cameras the file lacks are left out (object state
 altogether, when the file has none of its keys). What gave way is said once, in a
 :class:`DefaultsGaveWay` warning. Every check runs before a demo is loaded or a step trained.
+
+A file without ``env_args`` has no simulator behind it (:func:`has_simulator`): no env is set
+(``env.name`` is ``None``), the actions are taken as recorded (:data:`RECORDED`, the anchor is
+the previous action), the defaults' robosuite observation keys give way to every observation the
+file has, and the recipe trains and exports but evaluates nothing.
 """
 
 from __future__ import annotations
@@ -16,11 +21,12 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf, open_dict
 
+from rcp_modules.data.anchors import RECORDED
 from rcp_modules.data.env_meta import DatasetEnv, per_robot
 from rcp_modules.data.obs_names import env_obs_name, file_obs_name
 from rcp_modules.data.robomimic import observation_names, read_dataset_env, read_meta
 from rcp_modules.envs.robosuite_env import robot_count
-from rcp_modules.keys import ANCHOR_NAME, camera_name
+from rcp_modules.keys import ANCHOR_NAME, IMAGE_SUFFIX, camera_name
 
 __all__ = [
     "GROUP_KEYS",
@@ -28,6 +34,7 @@ __all__ = [
     "DefaultsGaveWay",
     "configure_from_dataset",
     "explicit_keys",
+    "has_simulator",
 ]
 
 GROUP_KEYS = {"env": "env.name", "obs": "obs.name", "model": "model.preset"}
@@ -91,6 +98,32 @@ def _take_env(
     _set(cfg, "env.controller_configs", described.controller_configs)
     _set(cfg, "env.robosuite_kwargs", described.robosuite_kwargs)
     return problems
+
+
+def has_simulator(cfg: DictConfig) -> bool:
+    """Whether the run has an env to evaluate in: not one on a dataset without ``env_args``."""
+    return cfg.env.name is not None
+
+
+def _take_recorded(cfg: DictConfig, path: Path, explicit: Collection[str]) -> list[str]:
+    """Configure a run on a file with no simulator behind it (the module's docstring); what
+    gave way to the file, and why."""
+    reason = "the file names no env (no env_args)"
+    stored = [name for name in observation_names(path) if name != ANCHOR_NAME]
+    images = [name.removesuffix(IMAGE_SUFFIX) for name in stored if name.endswith(IMAGE_SUFFIX)]
+    vectors = [name for name in stored if not name.endswith(IMAGE_SUFFIX)]
+    notes = [f"env.name=null: {reason}, so nothing will be evaluated"]
+    _set(cfg, "env.name", None)
+    settings = {"env.action_space": RECORDED, "env.proprio_keys": vectors}
+    settings["obs.object_state"] = False
+    if cfg.obs.cameras:
+        settings["obs.cameras"] = images
+    for key, value in settings.items():
+        if key in explicit or OmegaConf.select(cfg, key) == value:
+            continue
+        _set(cfg, key, value)
+        notes.append(f"{key}={value}: {reason}")
+    return notes
 
 
 def _give_way(cfg: DictConfig, path: Path, explicit: Collection[str]) -> list[str]:
@@ -167,6 +200,8 @@ def configure_from_dataset(cfg: DictConfig, explicit: Collection[str] = ()) -> D
     problems, notes = [], []
     if described is not None:
         problems += _take_env(cfg, described, path, explicit, notes)
+    else:
+        notes += _take_recorded(cfg, path, explicit)
 
     rendered_fast = bool(read_meta(path).get("fast_render", False))  # robomimic's files: False
     if cfg.obs.cameras and bool(cfg.obs.get("fast_render", False)) != rendered_fast:

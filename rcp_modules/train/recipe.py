@@ -23,18 +23,19 @@ from torch import nn
 from rcp_modules.baselines.registry import FAMILIES
 from rcp_modules.data.buffer import load_observations, load_windows, make_replay_buffer
 from rcp_modules.data.collect import CollectConfig, collect
+from rcp_modules.data.lerobot import as_robomimic, is_lerobot_dataset
 from rcp_modules.data.robomimic import demo_names
 from rcp_modules.deploy.onnx_export import quantized_path
 from rcp_modules.files import write_atomic
 from rcp_modules.keys import ANCHOR_NAME
 from rcp_modules.policy.family import PolicyFamily
 from rcp_modules.train.acting import EvalConfig, apply_acting_options, check_acting_options
-from rcp_modules.train.dataset_config import configure_from_dataset, explicit_keys
+from rcp_modules.train.dataset_config import configure_from_dataset, explicit_keys, has_simulator
 from rcp_modules.train.distributed import Distributed, init_distributed, shutdown_distributed
 from rcp_modules.train.evaluation import evaluate_policy
 from rcp_modules.train.metrics import MetricsLog, save_training_curve
 from rcp_modules.train.outcomes import EvalResult, merge_results
-from rcp_modules.train.results import RunResults
+from rcp_modules.train.results import OfflineResults, RunResults
 from rcp_modules.train.run_config import (
     demo_file,
     env_kwargs,
@@ -57,6 +58,7 @@ __all__ = [
     "ensure_demos",
     "evaluate",
     "export_for_evaluation",
+    "finish_offline",
     "hydra_main",
     "load_demos",
     "plan_run",
@@ -93,10 +95,15 @@ def plan_run(cfg: DictConfig, explicit: Collection[str] = (), world_size: int = 
     """Resolve ``cfg`` (the env from ``data.path``'s file, where given: the keys in ``explicit``
     must agree with it) and check that its settings go together."""
     training = training_settings(cfg)
+    if cfg.data.path and is_lerobot_dataset(cfg.data.path):
+        cfg = cfg.copy()
+        cfg.data.path = str(
+            as_robomimic(cfg.data.path, cfg.data.cache_dir, cfg.data.valid_fraction)
+        )
     if cfg.data.path:
         cfg = configure_from_dataset(cfg, explicit)
     chosen, train, evaluation = policy_family(cfg), train_config(cfg), eval_config(cfg)
-    if evaluation.episodes < world_size:
+    if has_simulator(cfg) and evaluation.episodes < world_size:
         raise ValueError(
             f"eval.episodes={evaluation.episodes} is fewer than the {world_size} processes"
         )
@@ -261,9 +268,10 @@ def run(
     out_dir: Path,
     distributed: Distributed | None = None,
     explicit: Collection[str] = (),
-) -> RunResults | None:
+) -> RunResults | OfflineResults | None:
     """Generate or reuse demos, train, evaluate; write the outputs and return the results
-    (``results.json``'s content).
+    (``results.json``'s content). A dataset with no simulator behind it (no ``env_args``) is
+    trained and exported, not evaluated (:func:`finish_offline`).
 
     With ``data.path``, the env comes from the file and the keys in ``explicit`` (those the
     command line set, :func:`~rcp_modules.train.dataset_config.explicit_keys`) must agree with it.
@@ -284,6 +292,8 @@ def run(
     demos = load_demos(plan, ensure_demos(plan.cfg, progress))
     trainer = train_policy(plan, demos, out_dir, dist, progress)
     policy = apply_acting_options(trainer.acting_policy.cpu().eval(), plan.evaluation)
+    if not has_simulator(plan.cfg):
+        return finish_offline(plan, demos, trainer, policy, out_dir, dist)
     onnx_path, export = export_for_evaluation(plan, policy, out_dir, dist)
     start = time.perf_counter()
     result = evaluate(plan, demos.spec, policy, out_dir, dist, progress, onnx_path)
@@ -299,6 +309,30 @@ def run(
         export,
         onnx_path,
     )
+    write_atomic(out_dir / "results.json", json.dumps(results.to_dict(), indent=2))
+    return results
+
+
+def finish_offline(
+    plan: RunPlan,
+    demos: Demos,
+    trainer: Trainer,
+    policy: nn.Module,
+    out_dir: Path,
+    dist: Distributed,
+) -> OfflineResults | None:
+    """The end of a run on a dataset with no simulator behind it: rank 0 measures the validation
+    split, exports ``policy.onnx`` (for the families that export) and writes ``results.json``,
+    which says that nothing was evaluated."""
+    if not dist.is_main:
+        return None
+    onnx_path, export = None, None
+    if plan.family.onnx_backend:
+        onnx_path = out_dir / "policy.onnx"
+        export = get_method(plan.family.onnx_export)(policy, onnx_path, plan.evaluation.quantize)
+        if plan.evaluation.quantize:
+            onnx_path = quantized_path(onnx_path, plan.evaluation.quantize)
+    results = OfflineResults.of_run(plan, demos, trainer, trainer.validate(), export, onnx_path)
     write_atomic(out_dir / "results.json", json.dumps(results.to_dict(), indent=2))
     return results
 
@@ -328,7 +362,7 @@ def untrained_spec(cfg: DictConfig) -> PolicySpec:
     return PolicySpec.from_data(model_config(cfg), example, *policy_observations(cfg))
 
 
-def hydra_main(cfg: DictConfig) -> RunResults | None:
+def hydra_main(cfg: DictConfig) -> RunResults | OfflineResults | None:
     """The body of the hydra recipes: run in hydra's output directory and print the summary.
 
     Under torchrun every rank uses rank 0's output directory (hydra's time-stamped default

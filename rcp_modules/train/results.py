@@ -1,5 +1,6 @@
 """What a recipe run reports (``results.json``): success with its interval, the episodes, how the
-policy was trained and acted, and the ONNX record of a run that acted on onnxruntime."""
+policy was trained and acted, and the ONNX record of a run that acted on onnxruntime; for a run
+on a dataset with no simulator behind it, the validation errors and the exported graph."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ if TYPE_CHECKING:
     from rcp_modules.train.recipe import Demos, RunPlan
     from rcp_modules.train.trainer import Trainer
 
-__all__ = ["RunResults", "shaped_reward_summary"]
+__all__ = ["OfflineResults", "RunResults", "shaped_reward_summary"]
 
 
 @dataclass
@@ -110,6 +111,74 @@ class RunResults:
             f"{self.mean_episode_length:.1f}{shaped_reward_summary(self.to_dict())}; "
             f"{self.train_steps} steps in {self.train_wall_s:.0f} s, "
             f"evaluation {self.eval_wall_s:.0f} s"
+        )
+
+
+@dataclass
+class OfflineResults:
+    """``results.json`` of a run with no simulator to evaluate in: trained and exported only."""
+
+    evaluated: bool
+    not_evaluated_because: str
+    obs: str
+    policy: str
+    model: str
+    train_steps: int
+    train_wall_s: float
+    validation: dict[str, float]
+    """The loss's inference-path errors on the validation split (RCP: ``l1_level<i>`` per
+    cascade level, z-scored actions, and their weighted sum ``l1_cascade``)."""
+    training: dict[str, Any]
+    demos: str
+    n_train_windows: int
+    n_valid_windows: int
+    onnx: dict[str, Any] | None
+
+    @classmethod
+    def of_run(
+        cls,
+        plan: RunPlan,
+        demos: Demos,
+        trainer: Trainer,
+        validation: dict[str, float],
+        export: dict[str, Any] | None,
+        onnx_path: Path | None,
+    ) -> OfflineResults:
+        cfg = plan.cfg
+        return cls(
+            evaluated=False,
+            not_evaluated_because=f"{cfg.data.path} names no simulator env (no env_args)",
+            obs=cfg.obs.name,
+            policy=demos.spec.policy,
+            model=cfg.model.preset,
+            train_steps=trainer.step,
+            train_wall_s=round(trainer.wall_s, 1),
+            validation=validation,
+            training=plan.training,
+            demos=str(demos.path),
+            n_train_windows=len(demos.train),
+            n_valid_windows=0 if demos.valid is None else len(demos.valid),
+            onnx=None
+            if export is None
+            else onnx_record(export, onnx_path, plan.evaluation.quantize),
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def summary(self) -> str:
+        """The lines the recipe prints at the end."""
+        errors = ", ".join(f"{name} {value:.4f}" for name, value in self.validation.items())
+        graph = (
+            "no ONNX export for this policy"
+            if self.onnx is None
+            else f"ONNX {self.onnx['model']} (max abs err {self.onnx['max_abs_err']:.1e})"
+        )
+        return (
+            f"NOTHING WAS EVALUATED: {self.not_evaluated_because}.\n"
+            f"policy={self.policy} model={self.model} obs={self.obs}: {self.train_steps} steps "
+            f"in {self.train_wall_s:.0f} s; validation ({self.n_valid_windows} windows): "
+            f"{errors or 'no validation split'}; {graph}"
         )
 
 
