@@ -38,13 +38,18 @@ def test_the_anchor_of_recorded_actions_is_the_previous_action(tmp_path):
     np.testing.assert_array_equal(previous_actions(np.eye(2)), [[0, 0], [1, 0]])
 
 
-@pytest.mark.parametrize("recipe", ["bc_rcp", "bc_act"])
+TINY_DP = ["+model.overrides.down_dims=[16,32]", "+model.overrides.step_embed_dim=16"]
+
+
+@pytest.mark.parametrize(
+    "recipe", ["bc_rcp", "bc_act", pytest.param("bc_diffusion", marks=pytest.mark.slow)]
+)  # slow: 45 s of DP's export, on the same path as RCP's
 def test_a_dataset_without_env_args_trains_exports_and_says_nothing_was_evaluated(tmp_path, recipe):
     path = write_unsimulated(tmp_path / "demos.hdf5")
     run_dir = tmp_path / "run"
     command = recipe_command(
         tmp_path, run_dir, f"data.path={path}", "train.steps=4", "train.val_every=2",
-        "train.warmup_steps=1", recipe=recipe,
+        "train.warmup_steps=1", *(TINY_DP if recipe == "bc_diffusion" else []), recipe=recipe,
     )  # fmt: skip
     command.remove("env=Lift")
     done = subprocess.run(command, capture_output=True, text=True, timeout=600)
@@ -61,6 +66,8 @@ def test_a_dataset_without_env_args_trains_exports_and_says_nothing_was_evaluate
         assert len(levels) >= 2 and set(levels) == {f"l1_level{i}" for i in range(len(levels))}
         assert "l1_cascade" in results["validation"]
         assert results["onnx"]["max_abs_err"] <= 1e-4 and (run_dir / "policy.onnx").is_file()
+    elif recipe == "bc_diffusion":
+        assert results["onnx"]["max_abs_err"] <= 1e-4 and results["validation"]
     else:
         assert results["onnx"] is None and results["validation"]
     assert all(np.isfinite(v) for v in results["validation"].values())
