@@ -278,7 +278,7 @@ def test_two_arm_actions_are_arm0_gripper0_arm1_gripper1(two_arm_lift):
     assert fingers[0] < -5e-3 and fingers[1] > 5e-3  # robot 0 closes, robot 1 opens on from reset
 
 
-@pytest.mark.parametrize("task", ["TwoArmLift", "TwoArmHandover"])
+@pytest.mark.parametrize("task", ["TwoArmLift", "TwoArmHandover", "TwoArmTransport"])
 def test_two_arm_gymnasium_id(task):
     env = gymnasium.make(f"rcp/{task}-v0", horizon=3)
     obs, _ = env.reset(seed=5)

@@ -29,6 +29,7 @@ from rcp_modules.keys import ACTION
                 "NutAssemblySquare",
                 "TwoArmLift",
                 "TwoArmHandover",
+                "TwoArmTransport",
             )
         ),
     ],

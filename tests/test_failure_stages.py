@@ -17,6 +17,9 @@ from rcp_modules.experiments.grid_report import summary_markdown
         ("TwoArmHandover", 0.25, "arm 0 grasped"),
         ("TwoArmHandover", 0.6, "lifted, arm 1 reaching"),
         ("TwoArmHandover", 0.75, "both grasping"),
+        ("TwoArmTransport", 0.0, "lid on"),
+        ("TwoArmTransport", 0.4, "trash binned"),
+        ("TwoArmTransport", 0.8, "hammer with robot 1"),
     ],
 )
 def test_a_failures_largest_reward_names_its_furthest_stage(task, reward, stage):
@@ -38,7 +41,7 @@ def test_failures_are_counted_by_stage_per_task_and_policy_and_reported():
         record("Square", "rcp", 0, [True, False, False], [1.0, 0.35, 0.6]),
         record("Square", "rcp", 1, [False, True], [0.05, 1.0]),
         record("Square", "act", 0, [False, False, True], [0.35, 0.35, 1.0]),
-        record("TwoArmTransport", "rcp", 0, [False], [0.0]),  # no staged reward: left out
+        record("TwoArmLift", "rcp", 0, [False], [0.0]),  # no staged reward: left out
         {"task": "Lift", "policy": "rcp", "seed": 0, "success": [True]},  # evaluated unshaped
     ]
     rows = failure_taxonomy(records, tasks=["Square"])

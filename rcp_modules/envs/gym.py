@@ -15,7 +15,15 @@ from rcp_modules.keys import ACTION, OBSERVATION, SUCCESS
 
 __all__ = ["TASKS", "RobosuiteGymEnv", "register_gym_envs"]
 
-TASKS = ("Lift", "Stack", "PickPlaceCan", "NutAssemblySquare", "TwoArmLift", "TwoArmHandover")
+TASKS = (
+    "Lift",
+    "Stack",
+    "PickPlaceCan",
+    "NutAssemblySquare",
+    "TwoArmLift",
+    "TwoArmHandover",
+    "TwoArmTransport",
+)
 
 
 def _box(spec) -> spaces.Box:

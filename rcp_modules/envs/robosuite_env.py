@@ -31,6 +31,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from rcp_modules.envs.action_spaces import GRIPPER_OPEN, action_space, gripper_state
+from rcp_modules.envs.staged_rewards import STAGED_REWARDS
 from rcp_modules.keys import ACTION, ANCHOR, IMAGE_SUFFIX, OBSERVATION, SUCCESS
 
 __all__ = [
@@ -64,6 +65,7 @@ TASK_HORIZONS = {
     "NutAssemblySquare": 500,
     "TwoArmLift": 300,
     "TwoArmHandover": 600,
+    "TwoArmTransport": 1000,
 }
 TWO_ARM_CONFIGURATION = "opposed"
 """robosuite's ``env_configuration`` of the two-arm tasks: the robots face each other across the
@@ -198,7 +200,8 @@ class RobosuiteEnv(EnvBase):
         terminate_on_success: end the episode (``terminated``) at the first success.
         fast_render: render the cameras without reflections (:func:`simplify_rendering`,
             about 2x cheaper on a CPU; slightly other images).
-        **kwargs: passed to ``robosuite.make`` (e.g. ``reward_shaping=True``, or a dataset's
+        **kwargs: passed to ``robosuite.make`` (e.g. ``reward_shaping=True``: for a task with
+            none in robosuite, ours from :data:`~rcp_modules.envs.staged_rewards.STAGED_REWARDS`; or a dataset's
             ``controller_configs``, which then give ``action_space``'s actions their meaning).
     """
 
@@ -225,6 +228,9 @@ class RobosuiteEnv(EnvBase):
         self.image_size = image_size
         self.terminate_on_success = terminate_on_success
         self._space = globals()["action_space"](action_space)
+        self._staged_reward = STAGED_REWARDS.get(task) if kwargs.get("reward_shaping") else None
+        if self._staged_reward is not None:
+            kwargs["reward_shaping"] = False  # robosuite has none for the task: ours instead
         self._env = make_robosuite(
             task,
             MODEL_SEED,
@@ -328,6 +334,8 @@ class RobosuiteEnv(EnvBase):
         action = tensordict.get(ACTION).detach().cpu().numpy().astype(np.float64)
         make_render_current(self._env)
         raw, reward, _, _ = self._env.step(action)
+        if self._staged_reward is not None:
+            reward = self._staged_reward(self._env)
         self._gripper_commands = [
             gripper_state(action[i], previous)
             for i, previous in zip(self._grippers, self._gripper_commands, strict=True)

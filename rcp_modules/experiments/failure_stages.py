@@ -10,8 +10,10 @@ each stage a band of values (the env docstrings give them, before the normalisat
 - TwoArmHandover (halved): arm 0 reaching in [0, 0.125], grasping 0.25, lifting in
   [0.5, 0.625] (arm 1 approaching), both grasping 0.75, handed over 1.
 
-A failed episode's furthest stage is the last band its maximum reaches. Tasks without staged
-rewards (TwoArmTransport: robosuite has none) are left out.
+- TwoArmTransport (robosuite has none; ours, :mod:`rcp_modules.envs.staged_rewards`): lid off
+  0.2, and trash binned 0.4, and hammer out of the start bin 0.6, and with robot 1 alone 0.8.
+
+A failed episode's furthest stage is the last band its maximum reaches.
 """
 
 from __future__ import annotations
@@ -51,6 +53,13 @@ STAGES: dict[str, tuple[Stage, ...]] = {
         Stage("arm 0 grasped", 0.249),
         Stage("lifted, arm 1 reaching", 0.49),
         Stage("both grasping", 0.74),
+    ),
+    "TwoArmTransport": (
+        Stage("lid on", -1.0),
+        Stage("lid off", 0.19),
+        Stage("trash binned", 0.39),
+        Stage("hammer out of its bin", 0.59),
+        Stage("hammer with robot 1", 0.79),
     ),
 }
 """The stages of each grid task (its ``env=`` name or variant) with a staged shaped reward, in order."""

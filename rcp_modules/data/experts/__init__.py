@@ -17,6 +17,7 @@ from rcp_modules.data.experts.pick_place import PickPlaceCanExpert
 from rcp_modules.data.experts.stack import StackExpert
 from rcp_modules.data.experts.two_arm_handover import TwoArmHandoverExpert
 from rcp_modules.data.experts.two_arm_lift import TwoArmLiftExpert
+from rcp_modules.data.experts.two_arm_transport import TwoArmTransportExpert
 from rcp_modules.data.operators import OperatorProfile
 
 __all__ = ["EXPERTS", "ScriptedExpert", "make_expert"]
@@ -28,6 +29,7 @@ EXPERTS: dict[str, type[ScriptedExpert]] = {
     "NutAssemblySquare": SquareNutExpert,
     "TwoArmLift": TwoArmLiftExpert,
     "TwoArmHandover": TwoArmHandoverExpert,
+    "TwoArmTransport": TwoArmTransportExpert,
 }
 
 

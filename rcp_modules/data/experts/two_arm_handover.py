@@ -54,13 +54,23 @@ def turn_into_cone(angle: float, towards: float, cone: float) -> float:
 class TwoArmHandoverExpert(TwoArmExpert):
     def make_plan(self) -> list[Waypoint]:
         env = self.env.robosuite_env
-        self.hammer = env.hammer_body_id
-        self.handle = env.hammer_handle_geom_id
-        half = env.hammer.handle_length / 2
-        self.offsets = (half - GRIP_FROM_END, -(half - GRIP_FROM_END))  # along the handle axis
+        half = env.hammer.handle_length / 2 - GRIP_FROM_END
+        self.use_hammer(env.hammer_body_id, env.hammer_handle_geom_id, (half, -half))
+        return self.handover_plan(rest1=None)
 
+    def use_hammer(self, body: int, handle: int, offsets: tuple[float, float]) -> None:
+        """Hand over the hammer ``body`` by its ``handle`` geom, robot ``i`` gripping it
+        ``offsets[i]`` metres along the handle's axis (towards the head) from its middle."""
+        self.hammer, self.handle, self.offsets = body, handle, offsets
+
+    def handover_plan(
+        self, rest1: np.ndarray | None, lift_to: float | None = None
+    ) -> list[Waypoint]:
+        """Robot 0 picks the hammer up (to the height ``lift_to``, or a little off the table)
+        and holds it out, robot 1 (waiting at ``rest1``, or where it is) takes it by the free
+        end, robot 0 lets go and rises."""
         axis = self.body_mat(self.hammer)[:, 2]
-        bases = [np.array(robot.base_pos) for robot in env.robots]
+        bases = [np.array(robot.base_pos) for robot in self.env.robosuite_env.robots]
         between = bases[1] - bases[0]
         towards = np.arctan2(between[1], between[0])  # robot 0 -> robot 1, in the plane
         free_end = np.arctan2(-axis[1], -axis[0])
@@ -75,7 +85,7 @@ class TwoArmHandoverExpert(TwoArmExpert):
         carried = self.poses([grip0 + turn, 0.0], [TILT, 0.0], towards)
         both = self.poses([grip0 + turn, grip1], [TILT, TILT], towards)
 
-        rest1 = self.grip_site(1)
+        rest1 = self.grip_site(1) if rest1 is None else rest1
         height = self.rng.uniform(1.0, 1.06)  # the handle's height at the handover, metres
         handover = (bases[0] + bases[1]) / 2 + self.rng.uniform(-0.03, 0.03, 3) * [1, 1, 0]
         handover[2] = height
@@ -92,6 +102,8 @@ class TwoArmHandoverExpert(TwoArmExpert):
         grip = lambda arm: lambda: self.grip_point(arm) + [0, 0, depth]  # noqa: E731
         over = lambda arm: lambda: self.grip_point(arm) + [0, 0, above]  # noqa: E731
         lifted = self.grip_point(0) + [0, 0, self.rng.uniform(0.08, 0.12)]  # off the table first
+        if lift_to is not None:
+            lifted[2] = lift_to
         held = (CLOSE, OPEN)  # robot 0 holds the hammer, robot 1 open
         return [
             Waypoint(at(over(0), rest1), OPEN, tolerance=0.015),
