@@ -4,7 +4,7 @@ Run from the repository root (hours on the 2-core machine; it resumes where it s
 
     nohup python benchmarks/success.py > outputs/success.log 2>&1 &
     python benchmarks/success.py --tasks Lift --seeds 0 --dry-run     # the commands only
-    python benchmarks/success.py --hard --policies rcp act dp   # Square-MH, PickPlaceCan-MH, TwoArmHandover
+    python benchmarks/success.py --hard --policies rcp act dp   # Square-MH, PickPlaceCan-MH, two-arm
     python benchmarks/success.py --eval-seeds tuning --name tuning_lr1e-4 train.lr=1e-4
     python benchmarks/success.py --eval-seeds tuning --name tuning_receding \
         --checkpoints-from tuning eval.execution=receding     # the same weights, evaluated again
@@ -30,9 +30,8 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIG_DIR = ROOT / "recipes" / "config"
 TASKS = ("Lift", "Stack", "PickPlaceCan", "Square", "TwoArmLift")
 """The report grid's tasks, in the order its tables list them."""
-HARD_TASKS = ("Square-MH", "PickPlaceCan-MH", "TwoArmHandover")
-"""The hard set (``--hard``): long-horizon two-arm work and demos of mixed skill; TwoArmTransport
-joins once it has a scripted expert."""
+HARD_TASKS = ("Square-MH", "PickPlaceCan-MH", "TwoArmHandover", "TwoArmTransport")
+"""The hard set (``--hard``): long-horizon two-arm work and demos of mixed skill."""
 HARD_OVERRIDES = ("eval.reward_shaping=true",)
 """The hard set's cells record each episode's largest shaped reward: where each failure stopped."""
 SEEDS = (0, 1, 2)
@@ -45,7 +44,7 @@ TARGETS = {
 }
 """The report grid's goals for each policy's mean success over training seeds, beside RCP >= each
 other policy."""
-HARD_TARGETS = {"rcp": {"TwoArmHandover": 0.5, "Square-MH": 0.8}}
+HARD_TARGETS = {"rcp": {"TwoArmHandover": 0.5, "TwoArmTransport": 0.4, "Square-MH": 0.8}}
 """The hard set's goals, beside RCP >= each other policy."""
 
 
