@@ -142,7 +142,8 @@ def export_graph(
     1). ``metadata`` lands in ``metadata_props`` under the ``rcp.`` prefix, JSON-encoded.
     """
     batch = torch.export.Dim(BATCH_AXIS, min=1, max=65536)
-    logging.getLogger("onnx_ir").setLevel(logging.WARNING)  # per-initializer INFO lines
+    for name in ("onnx_ir", "onnxscript"):  # per-initializer and per-rewrite INFO lines
+        logging.getLogger(name).setLevel(logging.WARNING)
     with (
         torch.no_grad(),
         contextlib.redirect_stdout(io.StringIO()),  # the exporter's progress lines
