@@ -2,6 +2,7 @@ import h5py
 import numpy as np
 import pytest
 
+from rcp_modules.data.buffer import load_windows
 from rcp_modules.data.errors import DatasetError
 from rcp_modules.data.robomimic import (
     RobomimicWriter,
@@ -201,13 +202,14 @@ def test_a_truncated_or_corrupt_file_is_named_with_what_to_do(tmp_path, damage, 
         )
 
 
-def test_a_file_or_split_without_demos_is_refused(tmp_path):
+def test_a_file_without_demos_or_windows_of_an_empty_split_are_refused(tmp_path):
     path = write(tmp_path / "demos.hdf5", [episode(5), episode(6, seed=1)], valid_fraction=0.0)
     with h5py.File(path, "a") as f:
         del f["mask/valid"]
         f["mask"].create_dataset("valid", data=np.array([], dtype="S8"))
+    assert read_robomimic(path, split="valid") == []  # an empty split is a split
     with pytest.raises(DatasetError, match=r"demos.hdf5: key 'mask/valid': no demos"):
-        read_robomimic(path, split="valid")
+        load_windows(path, 4, split="valid", action_space_name=None)
     with h5py.File(path, "a") as f:
         for name in list(f["data"]):
             del f["data"][name]

@@ -17,6 +17,7 @@ from torch import Tensor
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
 from torchrl.envs import ActionChunkTransform
 
+from rcp_modules.data.errors import dataset_error
 from rcp_modules.data.robomimic import Episode, read_robomimic
 from rcp_modules.keys import ACTION, ACTION_CHUNK, ACTION_IS_PAD, OBSERVATION
 
@@ -129,8 +130,11 @@ def load_windows(
     action_space_name: str | None = "joint_position",
     history: int = 1,
 ) -> TensorDict:
-    """Read a robomimic file's ``split`` and build its windows (see :func:`window_dataset`)."""
+    """Read a robomimic file's ``split`` and build its windows (see :func:`window_dataset`);
+    a split without demos is refused, naming the file and the mask."""
     episodes = read_robomimic(path, obs_keys, split, action_space_name)
+    if not episodes:
+        raise dataset_error(path, None, f"mask/{split}", "no demos")
     return window_dataset(episodes, horizon, history)
 
 

@@ -276,16 +276,16 @@ def read_robomimic(
         with_states: also load ``states`` (MuJoCo states, for replay).
 
     Raises:
-        DatasetError: missing group or key, an empty demo, NaN/inf actions or observations,
-            lengths that disagree; the message names the file, the demo and the key.
+        DatasetError: no demos in the file (an empty ``split`` reads as ``[]``), a missing
+            group or key, an empty demo, NaN/inf actions or observations, lengths that
+            disagree; the message names the file, the demo and the key.
     """
     path = Path(path)
     if not path.is_file():
         raise DatasetError(f"{path}: no such file")
     names = demo_names(path, split)
-    if not names:
-        where = "data" if split is None else f"mask/{split}"
-        raise dataset_error(path, None, where, "no demos")
+    if not names and (split is None or not demo_names(path)):
+        raise dataset_error(path, None, "data", "no demos")  # an empty split reads as []
     robots = len(robot_names(read_env_args(path).get("env_kwargs", {})))
     episodes = []
     with open_demo_file(path) as f:
