@@ -114,8 +114,11 @@ def _take_recorded(cfg: DictConfig, path: Path, explicit: Collection[str]) -> li
     vectors = [name for name in stored if not name.endswith(IMAGE_SUFFIX)]
     notes = [f"env.name=null: {reason}, so nothing will be evaluated"]
     _set(cfg, "env.name", None)
-    settings = {"env.action_space": RECORDED, "env.proprio_keys": vectors}
-    settings["obs.object_state"] = False
+    settings = {
+        "env.action_space": RECORDED,
+        "env.proprio_keys": vectors,
+        "obs.object_state": False,
+    }
     if cfg.obs.cameras:
         settings["obs.cameras"] = images
     for key, value in settings.items():

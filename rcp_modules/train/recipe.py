@@ -54,9 +54,11 @@ from rcp_modules.train.trainer import TrainConfig, Trainer
 __all__ = [
     "Demos",
     "RunPlan",
+    "acting_graph_path",
     "dataset_observations",
     "ensure_demos",
     "evaluate",
+    "export_acting_graph",
     "export_for_evaluation",
     "finish_offline",
     "hydra_main",
@@ -226,16 +228,27 @@ def export_for_evaluation(
     """With ``eval.backend=onnx``: ``policy.onnx`` (and its quantized graph) with its parity
     record (rank 0 exports); the graph evaluation acts with, and the record (``None`` on other
     ranks, and without the onnx backend)."""
-    evaluation = plan.evaluation
-    if evaluation.backend != "onnx":
+    if plan.evaluation.backend != "onnx":
         return None, None
-    onnx_path, export = out_dir / "policy.onnx", None
+    onnx_path, export = acting_graph_path(plan, out_dir), None
     if dist.is_main:
-        export = get_method(plan.family.onnx_export)(policy, onnx_path, evaluation.quantize)
-    if evaluation.quantize:
-        onnx_path = quantized_path(onnx_path, evaluation.quantize)
+        export = export_acting_graph(plan, policy, out_dir)
     dist.barrier()
     return onnx_path, export
+
+
+def export_acting_graph(plan: RunPlan, policy: nn.Module, out_dir: Path) -> dict[str, Any]:
+    """Write ``policy.onnx`` (and its quantized graph, with ``eval.quantize``) by the family's
+    export; its parity record."""
+    export = get_method(plan.family.onnx_export)
+    return export(policy, out_dir / "policy.onnx", plan.evaluation.quantize)
+
+
+def acting_graph_path(plan: RunPlan, out_dir: Path) -> Path:
+    """The graph :func:`export_acting_graph` writes that the policy acts with."""
+    quantize = plan.evaluation.quantize
+    onnx_path = out_dir / "policy.onnx"
+    return quantized_path(onnx_path, quantize) if quantize else onnx_path
 
 
 def evaluate(
@@ -328,10 +341,8 @@ def finish_offline(
         return None
     onnx_path, export = None, None
     if plan.family.onnx_backend:
-        onnx_path = out_dir / "policy.onnx"
-        export = get_method(plan.family.onnx_export)(policy, onnx_path, plan.evaluation.quantize)
-        if plan.evaluation.quantize:
-            onnx_path = quantized_path(onnx_path, plan.evaluation.quantize)
+        onnx_path = acting_graph_path(plan, out_dir)
+        export = export_acting_graph(plan, policy, out_dir)
     results = OfflineResults.of_run(plan, demos, trainer, trainer.validate(), export, onnx_path)
     write_atomic(out_dir / "results.json", json.dumps(results.to_dict(), indent=2))
     return results
