@@ -234,3 +234,31 @@ def test_each_row_is_paired_with_its_policy_at_the_default_value(tmp_path):
     summary = no_default.run([0], ["rcp"], log=lambda _: None)
     assert summary["default"] is None and summary["rows"][0]["vs_default"] is None
     assert "paired vs" not in (tmp_path / "docs" / "other.md").read_text()
+
+
+def test_a_sweep_on_other_seeds_trains_its_own_default_cell(tmp_path):
+    """The report grid's run of a cell, evaluated on the report seeds, is not reused (nor an
+    error) for a sweep on the tuning seeds: the sweep trains its own."""
+    report = Grid(
+        tmp_path,
+        Path("runs/success"),
+        tmp_path / "docs" / "success.json",
+        RECIPE_CONFIGS,
+        episodes=3,
+        runner=FakeRecipe(tmp_path),
+    )
+    report.run(cells(["Square"], ["rcp"], [0]), log=lambda _: None)
+    on_tuning_seeds = Grid(
+        tmp_path,
+        Path("runs/success"),
+        tmp_path / "docs" / "success.json",
+        RECIPE_CONFIGS,
+        episodes=3,
+        seed_offset=2_000_000,
+    )
+    runner = FakeRecipe(tmp_path)
+    run = make_sweep(
+        tmp_path, runner, values=(16,), reuse_from=on_tuning_seeds, seed_offset=2_000_000
+    )
+    run.run([0], ["rcp"], log=lambda _: None)
+    assert len(runner.calls) == 1

@@ -124,13 +124,17 @@ class Grid:
     def command(self, cell: Cell) -> str:
         return "python " + shlex.join(self.argv(cell))
 
+    def marker(self, cell: Cell) -> dict[str, Any] | None:
+        """The ``cell.json`` of the run in the cell's run directory (its command), if any."""
+        marker = self.root / self.run_dir(cell) / "cell.json"
+        return json.loads(marker.read_text()) if marker.is_file() else None
+
     def existing(self, cell: Cell) -> dict[str, Any] | None:
         """The record of the cell's finished run of this command, from its run directory or the
         summary, however it was trained and evaluated; raises on a run of another command."""
         command = self.command(cell)
         results = self.root / self.run_dir(cell) / "results.json"
-        marker = self.root / self.run_dir(cell) / "cell.json"
-        run = json.loads(marker.read_text()) if marker.is_file() else None
+        run = self.marker(cell)
         if run is not None and run["command"] != command:
             raise ValueError(
                 f"{self.run_dir(cell)} holds a run of another command:\n  {run['command']}\n"
@@ -191,6 +195,9 @@ class Grid:
         )
         if mine != theirs:  # every key, not only the shared ones
             return None
+        theirs_run = other.marker(cell)
+        if theirs_run is not None and theirs_run["command"] != other.command(cell):
+            return None  # e.g. the report grid's cell, evaluated on other seeds than this grid's
         return other.finished(cell)
 
     def record(self, cell: Cell) -> dict[str, Any]:
