@@ -17,6 +17,7 @@ from hydra import compose, initialize_config_dir  # noqa: E402
 from rcp_modules.data.anchors import RECORDED  # noqa: E402
 from rcp_modules.data.buffer import load_windows  # noqa: E402
 from rcp_modules.data.collect import CollectConfig, env_args  # noqa: E402
+from rcp_modules.data.errors import DatasetError  # noqa: E402
 from rcp_modules.data.lerobot import ROBOSUITE_META, read_lerobot, write_lerobot  # noqa: E402
 from rcp_modules.data.robomimic import RobomimicWriter, read_robomimic  # noqa: E402
 from rcp_modules.train import recipe  # noqa: E402
@@ -65,27 +66,40 @@ def test_our_file_converted_loads_in_lerobot_with_our_frames_fps_features_and_ep
         write_lerobot(source, out)
 
 
-def lerobots_own_dataset(root, lengths=(6, 3), image=True):
-    """A dataset written by LeRobot's own ``LeRobotDataset.create``/``add_frame``, not by ours."""
+def video_frame(episode, t, size=(32, 48)):
+    """A frame that survives lossy video coding: two flat bands whose shades step with ``t``."""
+    image = np.full((*size, 3), 30 * episode, np.uint8)  # [H, W, 3]
+    image[: size[0] // 2, :, 0] = 10 * t  # t < 20
+    image[size[0] // 2 :, :, 1] = 200 - 10 * t
+    return image
+
+
+def lerobots_own_dataset(root, lengths=(6, 3), image=True, video=False, size=(32, 48)):
+    """A dataset written by LeRobot's own ``LeRobotDataset.create``/``add_frame``, not by ours:
+    with a camera stored as images, or as an mp4 video (``video``)."""
     features = {
         "observation.state": {"dtype": "float32", "shape": (9,), "names": None},
         "action": {"dtype": "float32", "shape": (7,), "names": None},
     }
-    if image:
+    shape = (*size, 3) if video else (6, 4, 3)
+    if image or video:
         features["observation.images.front"] = {
-            "dtype": "image", "shape": (6, 4, 3), "names": ["height", "width", "channels"]
+            "dtype": "video" if video else "image", "shape": shape,
+            "names": ["height", "width", "channels"],
         }  # fmt: skip
-    theirs = LeRobotDataset.create("local/theirs", fps=10, features=features, root=root, use_videos=False)  # fmt: skip
+    theirs = LeRobotDataset.create("local/theirs", fps=10, features=features, root=root, use_videos=video)  # fmt: skip
     rng = np.random.default_rng(0)
-    for length in lengths:
-        for _ in range(length):
+    for n, length in enumerate(lengths):
+        for t in range(length):
             frame = {
                 "observation.state": rng.normal(size=9).astype(np.float32),
                 "action": rng.normal(size=7).astype(np.float32),
                 "task": "push the block",
             }
-            if image:
-                frame["observation.images.front"] = rng.integers(0, 256, (6, 4, 3), dtype=np.uint8)
+            if video:
+                frame["observation.images.front"] = video_frame(n, t, size)
+            elif image:
+                frame["observation.images.front"] = rng.integers(0, 256, shape, dtype=np.uint8)
             theirs.add_frame(frame)
         theirs.save_episode()
     theirs.finalize()
@@ -151,3 +165,37 @@ def test_a_dataset_written_by_lerobot_itself_trains_through_the_recipe(tmp_path)
     assert results["n_train_windows"] == 180 and results["n_valid_windows"] == 20  # by episode
     assert {"l1_level0", "l1_level1", "l1_cascade"} <= set(results["validation"])
     assert results["onnx"]["max_abs_err"] <= 1e-4 and (run_dir / "policy.onnx").is_file()
+
+
+def test_a_camera_stored_as_video_reads_as_our_images_frame_by_frame(tmp_path):
+    """LeRobot's own writer encodes the camera to one mp4 for both episodes; ours decodes each
+    episode's frames at its timestamps (AV1 is lossy: within a few shades of what was written)."""
+    lerobots_own_dataset(tmp_path / "d", lengths=(6, 4), video=True)
+    ours = read_lerobot(tmp_path / "d")
+    assert [len(e) for e in ours] == [6, 4] and sorted(ours[0].obs) == ["front_image", "state"]
+    for n, read in enumerate(ours):
+        images = read.obs["front_image"]
+        assert images.shape == (len(read), 3, 32, 48) and images.dtype == np.uint8
+        written = np.stack([np.moveaxis(video_frame(n, t), -1, 0) for t in range(len(read))])
+        error = np.abs(images.astype(int) - written.astype(int)).mean(axis=(1, 2, 3))
+        assert error.max() < 6, error  # the next frame's shades are 10 apart
+    (
+        tmp_path / "d" / "videos" / "observation.images.front" / "chunk-000" / "file-000.mp4"
+    ).write_bytes(b"not a video")
+    with pytest.raises(DatasetError, match=r"file-000\.mp4: cannot decode"):
+        read_lerobot(tmp_path / "d")
+
+
+def test_a_dataset_with_a_video_camera_trains_through_the_recipe_on_images(tmp_path):
+    root = lerobots_own_dataset(tmp_path / "d", lengths=(20,) * 6, video=True, size=(84, 84))
+    run_dir = tmp_path / "run"
+    command = recipe_command(
+        tmp_path, run_dir, f"data.path={root}", "obs=rgb", "train.steps=2", "train.val_every=2",
+        "train.warmup_steps=1", "train.batch_size=4",
+    )  # fmt: skip
+    command.remove("env=Lift")
+    done = subprocess.run(command, capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "obs.cameras=['front']" in done.stdout + done.stderr
+    results = json.loads((run_dir / "results.json").read_text())
+    assert results["evaluated"] is False and results["train_steps"] == 2

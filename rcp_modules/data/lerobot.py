@@ -1,9 +1,10 @@
 """LeRobot datasets (format v3.0) in and out, through LeRobot's own ``LeRobotDataset``.
 
 LeRobot's dataset class reads and writes a local directory (``meta/info.json``, parquet data,
-images or mp4 videos) without the Hugging Face hub; TorchRL 0.14's ``LeRobotExperienceReplay``
-reads hub snapshots only (its on-disk reader starts from ``snapshot_download(repo_id)``), so a
-user's local directory goes through LeRobot's class. The ``lerobot`` package pins torch < 2.11:
+images or mp4 videos, these decoded by :class:`~rcp_modules.data.video.VideoFrames`) without the
+Hugging Face hub; TorchRL 0.14's ``LeRobotExperienceReplay`` reads hub snapshots only (its on-disk
+reader starts from ``snapshot_download(repo_id)``), so a user's local directory goes through
+LeRobot's class. The ``lerobot`` package pins torch < 2.11:
 ``bash scripts/install_lerobot.sh`` installs it without its dependencies, then the ones its
 dataset class needs.
 
@@ -35,6 +36,7 @@ from rcp_modules.data.robomimic import (
     read_masks,
     read_robomimic,
 )
+from rcp_modules.data.video import VideoFrames
 from rcp_modules.keys import IMAGE_SUFFIX
 
 __all__ = [
@@ -160,8 +162,10 @@ def read_lerobot(root: str | os.PathLike, episodes: Sequence[int] | None = None)
     frames = dataset.hf_dataset.with_format(
         "arrow"
     )  # datasets' numpy formatter needs torchvision's VideoReader
+    videos = set(dataset.meta.video_keys)
     features = {name: observation_of_feature(name) for name in dataset.meta.features}
-    observations = {f: o for f, o in features.items() if o is not None}
+    observations = {f: o for f, o in features.items() if o is not None and f not in videos}
+    decoder = VideoFrames(dataset.meta.fps)
     out = []
     for row in range(dataset.meta.total_episodes):
         meta = dataset.meta.episodes[row]
@@ -170,6 +174,11 @@ def read_lerobot(root: str | os.PathLike, episodes: Sequence[int] | None = None)
             continue
         span = frames[int(meta["dataset_from_index"]) : int(meta["dataset_to_index"])]  # pyarrow
         obs = {name: _column(span, feature) for feature, name in observations.items()}
+        timestamps = np.asarray(span.column("timestamp").to_pylist())
+        for feature in sorted(videos):
+            path = root / dataset.meta.get_video_file_path(index, feature)
+            start = float(meta[f"videos/{feature}/from_timestamp"])
+            obs[features[feature]] = decoder.at(path, start + timestamps)  # [T, 3, H, W]
         actions = _column(span, "action").astype(np.float32)
         n = len(actions)
         out.append(
