@@ -255,5 +255,7 @@ def test_bc_act_recipe_end_to_end(tmp_path):
     onnx = subprocess.run(
         [*command, "eval.backend=onnx"], capture_output=True, text=True, timeout=600
     )
-    assert onnx.returncode != 0
-    assert "eval.backend='onnx' exports RCP and DP policies only, not 'act'" in onnx.stderr
+    assert onnx.returncode == 0, onnx.stderr[-2000:]
+    on_ort = json.loads((run_dir / "results.json").read_text())
+    assert on_ort["onnx"]["max_abs_err"] <= 1e-4 and (run_dir / "policy.onnx").is_file()
+    assert len(on_ort["episodes"]["success"]) == 2

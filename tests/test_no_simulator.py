@@ -66,8 +66,6 @@ def test_a_dataset_without_env_args_trains_exports_and_says_nothing_was_evaluate
         assert len(levels) >= 2 and set(levels) == {f"l1_level{i}" for i in range(len(levels))}
         assert "l1_cascade" in results["validation"]
         assert results["onnx"]["max_abs_err"] <= 1e-4 and (run_dir / "policy.onnx").is_file()
-    elif recipe == "bc_diffusion":
-        assert results["onnx"]["max_abs_err"] <= 1e-4 and results["validation"]
     else:
-        assert results["onnx"] is None and results["validation"]
+        assert results["onnx"]["max_abs_err"] <= 1e-4 and results["validation"]
     assert all(np.isfinite(v) for v in results["validation"].values())

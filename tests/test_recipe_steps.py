@@ -37,10 +37,7 @@ def test_the_plan_resolves_the_family_and_its_configs_before_any_work():
 
 
 def test_the_plan_refuses_settings_that_do_not_go_together():
-    with pytest.raises(
-        ValueError, match=r"eval\.backend='onnx' exports RCP and DP policies only, not 'act'"
-    ):
-        plan_run(config("bc_act", "eval.backend=onnx"))
+    assert plan_run(config("bc_act", "eval.backend=onnx")).evaluation.backend == "onnx"
     assert plan_run(config("bc_diffusion", "eval.backend=onnx")).evaluation.backend == "onnx"
     with pytest.raises(ValueError, match=r"eval\.quantize=int8: Diffusion Policy's graph is"):
         plan_run(config("bc_diffusion", "eval.backend=onnx", "eval.quantize=int8"))

@@ -255,5 +255,6 @@ ACT = PolicyFamily(
     horizon_field="chunk_size",
     cameras=False,
     anchor_as_state=True,
+    onnx_export="rcp_modules.deploy.act_export.export_act_for_acting",
 )
 """TorchRL's ACT behind our keys: one flat low-dimensional vector in, the anchor among it."""
