@@ -21,14 +21,13 @@ import onnx
 import onnxruntime as ort
 import torch
 
-from rcp_modules.baselines.diffusion import DiffusionPolicy, diffusion_preset
-from rcp_modules.benchmarking import LIFT_STATE, machine
+from rcp_modules.baselines.diffusion import DiffusionPolicy
+from rcp_modules.benchmark_models import ACTION_DIM, state_dp
+from rcp_modules.benchmarking import machine
 from rcp_modules.deploy.diffusion_export import DenoisingChain, chain_errors, export_chain
 from rcp_modules.deploy.onnx_export import export_graph, random_observations
 from rcp_modules.deploy.onnx_policy import OnnxPolicy
-from rcp_modules.keys import ANCHOR_NAME, observation_key
 
-ACTION_DIM = 8
 CHAINS = {"DP-100": ("ddpm", None), "DP-10": ("ddim", 10)}
 LEVELS = {
     "basic": ort.GraphOptimizationLevel.ORT_ENABLE_BASIC,
@@ -37,10 +36,7 @@ LEVELS = {
 
 
 def policy_for(preset: str, sampler: str, steps: int | None) -> DiffusionPolicy:
-    config = diffusion_preset(preset, sampler=sampler, inference_steps=steps)
-    state = {observation_key(n): config.n_obs_steps * d for n, d in LIFT_STATE.items()}
-    state[observation_key(ANCHOR_NAME)] = config.n_obs_steps * ACTION_DIM
-    return DiffusionPolicy(config, ACTION_DIM, state).eval()
+    return state_dp(16, preset, sampler=sampler, inference_steps=steps)
 
 
 def step_trace_s(chain: DenoisingChain, folder: Path) -> float:

@@ -49,8 +49,7 @@ import torch
 from omegaconf import OmegaConf
 from torch import Tensor, nn
 
-from rcp_modules.baselines.act import act_model, act_preset
-from rcp_modules.baselines.diffusion import DiffusionPolicy, diffusion_preset
+from rcp_modules.benchmark_models import ACTION_DIM, DEPTHS, act_chunk, state_dp, state_rcp
 from rcp_modules.benchmarking import (
     LIFT_PROPRIO,
     LIFT_STATE,
@@ -60,21 +59,18 @@ from rcp_modules.benchmarking import (
     machine,
     sgemm_peak_gflops,
 )
-from rcp_modules.deploy.act_export import ACTChunk
 from rcp_modules.deploy.diffusion_export import DenoisingChain, export_chain
 from rcp_modules.deploy.flat_observation import FlatObservation, FromObservation
 from rcp_modules.deploy.onnx_export import export_graph, export_onnx, random_observations
 from rcp_modules.deploy.onnx_policy import OnnxPolicy
 from rcp_modules.deploy.profiling import onnx_op_profile
 from rcp_modules.deploy.quantize import INT8, INT8_PER_CHANNEL, QUANTIZATION_ARGS, quantize_int8
-from rcp_modules.keys import ANCHOR_NAME, camera_key, observation_key
+from rcp_modules.keys import camera_key, observation_key
 from rcp_modules.policy.cascade import RecursiveCascadePolicy
 from rcp_modules.policy.encoders import trunk_channels
 from rcp_modules.policy.presets import camera_settings, preset
 
 ROOT = Path(__file__).resolve().parents[1]
-ACTION_DIM = 8
-DEPTHS = {4: 1, 16: 2, 64: 3}
 OBS_SETS = ("state", "rgb", "rgb224")
 BATCHES = (1, 8, 64)
 DP_CHAINS = {"DP-100": ("ddpm", None), "DP-10": ("ddim", 10)}  # column -> sampler, steps
@@ -135,6 +131,8 @@ def flat_inputs(obs: str, batch: int = 1) -> tuple[list[Tensor], list[str], int]
 
 
 def rcp_policy(depth: int, obs: str, size: str = "base") -> RecursiveCascadePolicy:
+    if obs == "state":
+        return state_rcp(depth, size)
     cfg = obs_config(obs)
     names = LIFT_PROPRIO if cfg.cameras else tuple(LIFT_STATE)
     state = {observation_key(n): LIFT_STATE[n] for n in names}
@@ -148,21 +146,12 @@ def dp_model(size: str, chain: str) -> str:
     return f"{DP_MODELS[size]} ({'100 DDPM' if chain == 'DP-100' else '10 DDIM'} steps)"
 
 
-def dp_policy(horizon: int, size: str) -> DiffusionPolicy:
-    """Diffusion Policy on the state set's keys and the anchor, two steps of each, chunk H."""
-    config = diffusion_preset(size, horizon=horizon, n_action_steps=min(8, horizon - 1))
-    steps = config.n_obs_steps
-    state = {observation_key(n): steps * d for n, d in LIFT_STATE.items()}
-    state[observation_key(ANCHOR_NAME)] = steps * ACTION_DIM
-    return DiffusionPolicy(config, ACTION_DIM, state).eval()
-
-
 def build_dp(horizon: int, sizes: list[str], out_dir: Path) -> tuple[dict[str, Runner], dict]:
     """Diffusion Policy's runners and facts, state, at ``horizon``, for each RCP size in ``sizes``
     (the DP size set against it), both chains from the same weights."""
     runners, facts = {}, {}
     for size in (SIZES[rcp] for rcp in sizes):
-        policy = dp_policy(horizon, size)
+        policy = state_dp(horizon, size)
         inputs = random_observations(policy, 1)
         arrays = [x.numpy() for x in inputs]
         for chain, (sampler, steps) in DP_CHAINS.items():
@@ -238,8 +227,7 @@ def build(horizon: int, obs: str, out_dir: Path) -> tuple[dict[str, Runner], dic
     ).eval()
     for size in (SIZES[rcp] for rcp in sizes):
         model = ACT_MODELS[size]
-        config = act_preset(size, chunk_size=horizon)  # "paper": 55 M parameters
-        act = FromObservation(flat, ACTChunk(act_model(config, obs_dim, ACTION_DIM))).eval()
+        act = FromObservation(flat, act_chunk(horizon, size, obs_dim)).eval()
         example = flat_inputs(obs, 2)[0]
         path = export_graph(act, example, graph_path(stem, "act", size), names, "action_chunk")
         run = lambda a=act: a(*raw)  # noqa: E731

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 from tensordict import TensorDict
@@ -18,8 +19,10 @@ from torchrl.data import LazyMemmapStorage, LazyTensorStorage, RandomSampler, Te
 from torchrl.envs import ActionChunkTransform
 
 from rcp_modules.data.errors import dataset_error
-from rcp_modules.data.robomimic import Episode, read_robomimic
 from rcp_modules.keys import ACTION, ACTION_CHUNK, ACTION_IS_PAD, OBSERVATION
+
+if TYPE_CHECKING:
+    from rcp_modules.data.robomimic import Episode
 
 __all__ = [
     "EPISODE",
@@ -132,6 +135,8 @@ def load_windows(
 ) -> TensorDict:
     """Read a robomimic file's ``split`` and build its windows (see :func:`window_dataset`);
     a split without demos is refused, naming the file and the mask."""
+    from rcp_modules.data.robomimic import read_robomimic  # the demo files' env needs robosuite
+
     episodes = read_robomimic(path, obs_keys, split, action_space_name)
     if not episodes:
         raise dataset_error(path, None, f"mask/{split}", "no demos")
@@ -147,6 +152,8 @@ def load_observations(
 ) -> TensorDict:
     """``n`` steps spread evenly over a robomimic file's ``split``: a TensorDict ``[n]`` of
     ``"observation"`` entries (the anchor included)."""
+    from rcp_modules.data.robomimic import read_robomimic  # the demo files' env needs robosuite
+
     episodes = read_robomimic(path, obs_keys, split, action_space_name)
     steps = torch.cat([episode_tensordict(ep, i) for i, ep in enumerate(episodes)])
     if len(steps) < n:

@@ -19,6 +19,7 @@ def _is_tracing() -> bool:
         or torch.onnx.is_in_onnx_export()
         or torch.compiler.is_compiling()
         or torch.compiler.is_exporting()
+        or (torch.cuda.is_available() and torch.cuda.is_current_stream_capturing())
     )
 
 
@@ -31,7 +32,8 @@ def check_input(
 ) -> None:
     """Raise ``ValueError`` unless ``x`` is ``[..., *trailing]`` (of ``dtype``) and free of NaN.
 
-    Checks are skipped while a graph is being traced or exported: they are data-dependent.
+    Checks are skipped while a graph is being traced, exported or captured (CUDA graphs): they
+    are data-dependent.
     """
     if _is_tracing():
         return
