@@ -22,8 +22,8 @@ import onnxruntime as ort
 import torch
 
 from rcp_modules.baselines.diffusion import DiffusionPolicy
-from rcp_modules.benchmark_models import ACTION_DIM, state_dp
 from rcp_modules.benchmarking import machine
+from rcp_modules.deploy.benchmark_models import ACTION_DIM, state_dp
 from rcp_modules.deploy.diffusion_export import DenoisingChain, chain_errors, export_chain
 from rcp_modules.deploy.onnx_export import export_graph, random_observations
 from rcp_modules.deploy.onnx_policy import OnnxPolicy

@@ -32,7 +32,9 @@ if str(ROOT) not in sys.path:  # the GPU machine runs it from a copy of the repo
 import torch  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 
-from rcp_modules.benchmark_models import (  # noqa: E402
+from rcp_modules.benchmarking import TIMING_PROTOCOL, interleaved_median_ms, machine  # noqa: E402
+from rcp_modules.data.buffer import make_replay_buffer  # noqa: E402
+from rcp_modules.deploy.benchmark_models import (  # noqa: E402
     ACTION_DIM,
     DEPTHS,
     STATE_DIM,
@@ -40,8 +42,6 @@ from rcp_modules.benchmark_models import (  # noqa: E402
     state_dp,
     state_rcp,
 )
-from rcp_modules.benchmarking import TIMING_PROTOCOL, interleaved_median_ms, machine  # noqa: E402
-from rcp_modules.data.buffer import make_replay_buffer  # noqa: E402
 from rcp_modules.deploy.onnx_export import random_observations  # noqa: E402
 from rcp_modules.files import write_atomic  # noqa: E402
 from rcp_modules.policy.presets import RCPConfig  # noqa: E402
@@ -61,7 +61,9 @@ def load_windows_file(path: Path) -> tuple[TensorDict, TensorDict, dict[str, Any
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no windows file; run python scripts/prepare_gpu_check.py")
     saved = torch.load(path, weights_only=True)
-    train, valid = (TensorDict(saved[s], batch_size=[saved["sizes"][s]]) for s in ("train", "valid"))
+    train, valid = (
+        TensorDict(saved[s], batch_size=[saved["sizes"][s]]) for s in ("train", "valid")
+    )
     return train, valid, saved["meta"]
 
 

@@ -49,7 +49,6 @@ import torch
 from omegaconf import OmegaConf
 from torch import Tensor, nn
 
-from rcp_modules.benchmark_models import ACTION_DIM, DEPTHS, act_chunk, state_dp, state_rcp
 from rcp_modules.benchmarking import (
     LIFT_PROPRIO,
     LIFT_STATE,
@@ -59,6 +58,7 @@ from rcp_modules.benchmarking import (
     machine,
     sgemm_peak_gflops,
 )
+from rcp_modules.deploy.benchmark_models import ACTION_DIM, DEPTHS, act_chunk, state_dp, state_rcp
 from rcp_modules.deploy.diffusion_export import DenoisingChain, export_chain
 from rcp_modules.deploy.flat_observation import FlatObservation, FromObservation
 from rcp_modules.deploy.onnx_export import export_graph, export_onnx, random_observations
