@@ -17,6 +17,9 @@ def main(cfg: DictConfig) -> None:
     from rcp_modules.data.validate import check_demo_file
 
     check_demo_file(cfg.data.path)  # a bad file is refused in seconds, before torch loads
+    from rcp_modules.train.threads import configure_threads
+
+    print(configure_threads(cfg.train.get("threads")), flush=True)  # before torch loads
     from rcp_modules.train.recipe import hydra_main
 
     hydra_main(cfg)

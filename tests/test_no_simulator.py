@@ -55,6 +55,7 @@ def test_a_dataset_without_env_args_trains_exports_and_says_nothing_was_evaluate
     done = subprocess.run(command, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     assert "NOTHING WAS EVALUATED" in done.stdout and str(path) in done.stdout
+    assert "torch threads: " in done.stdout  # chosen before torch loads
     assert "env.name=null" in done.stderr and "env.proprio_keys=['state', 'tool_force']" in (
         done.stderr
     )

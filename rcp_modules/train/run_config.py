@@ -46,6 +46,7 @@ NOT_TRAINING = (
     "data.cache_dir",
     "data.workers",
     "train.ckpt_every",
+    "train.threads",
 )
 """Config entries that leave the trained weights alone: evaluation, logging, checkpointing, where
 files live."""

@@ -45,6 +45,7 @@ train:               # state's schedule; train/<obs>.yaml changes it for obs=<ob
   val_batches: 8
   ckpt_every: 100    # a slow run (one thread beside others) loses at most this many steps when killed
   log_every: 50
+  threads: null       # torch threads; null: OMP_NUM_THREADS if set, else the cores idle at the start (docs/scaling.md "Threads")
 
 eval:
   episodes: 50
