@@ -5,6 +5,7 @@ for batches of parallel envs.
     python benchmarks/latency.py                 # writes docs/results/latency.{json,md,png}
     python benchmarks/latency.py --quick --out-dir /tmp/latency --onnx-dir /tmp/latency/onnx
                                                  # H=16 only, fewer calls (a smoke run)
+    python benchmarks/latency.py --compile ...   # RCP and ACT also under torch.compile (inductor)
 
 Random weights, dummy observations in the Lift layout, batch 1, every model in interleaved blocks
 (a pause before each block) so that machine drift hits all alike: ratios are within one run.
@@ -42,6 +43,7 @@ from __future__ import annotations
 import argparse
 import json
 from collections.abc import Callable
+from copy import deepcopy
 from pathlib import Path
 
 import numpy as np
@@ -75,6 +77,7 @@ OBS_SETS = ("state", "rgb", "rgb224")
 BATCHES = (1, 8, 64)
 DP_CHAINS = {"DP-100": ("ddpm", None), "DP-10": ("ddim", 10)}  # column -> sampler, steps
 EAGER, ORT, ORT_INT8 = "torch eager", "onnxruntime", "onnxruntime int8"
+COMPILED = "torch compile"  # --compile: torch.compile (inductor), batch 1, static shapes
 ORT_INT8_CHANNEL = "onnxruntime int8 per channel"
 SIZES = {"base": "paper", "small": "small"}  # RCP preset -> the ACT_PRESETS size set against it
 ACT_MODELS = {"paper": "ACT", "small": "ACT small"}  # row names by ACT_PRESETS size
@@ -192,8 +195,12 @@ def ort_runner(runtime: OnnxPolicy, arrays: list[np.ndarray], noise: tuple | Non
     return lambda: runtime.run(*arrays, rng.standard_normal(noise, dtype=np.float32))
 
 
-def build(horizon: int, obs: str, out_dir: Path) -> tuple[dict[str, Runner], dict]:
-    """Runners and their facts (params, FLOPs, ONNX path) for one horizon and observation set."""
+def build(
+    horizon: int, obs: str, out_dir: Path, compiled: bool = False
+) -> tuple[dict[str, Runner], dict]:
+    """Runners and their facts (params, FLOPs, ONNX path) for one horizon and observation set;
+    with ``compiled``, RCP and ACT compiled by ``torch.compile`` too (compiled in the first
+    warm-up call, which is not timed)."""
     runners, facts = {}, {}
 
     def add(model: str, runtime: str, run: Runner, **fact) -> None:
@@ -211,6 +218,8 @@ def build(horizon: int, obs: str, out_dir: Path) -> tuple[dict[str, Runner], dic
         run = lambda p=policy, i=inputs: p(*i)  # noqa: E731
         fact = {"params": params(policy), "flops": count_flops(run)}
         add(model, EAGER, run, **fact)
+        if compiled:
+            add(model, COMPILED, compiled_runner(policy, inputs), **fact)
         add(model, ORT, ort_runner(OnnxPolicy(path), arrays), **fact, onnx=str(path))
         if obs == "state":
             for runtime, name in ((ORT_INT8, INT8), (ORT_INT8_CHANNEL, INT8_PER_CHANNEL)):
@@ -233,9 +242,18 @@ def build(horizon: int, obs: str, out_dir: Path) -> tuple[dict[str, Runner], dic
         run = lambda a=act: a(*raw)  # noqa: E731
         fact = {"params": params(act), "flops": count_flops(run)}
         add(model, EAGER, run, **fact)
+        if compiled:
+            add(model, COMPILED, compiled_runner(act, raw), **fact)
         add(model, ORT, ort_runner(OnnxPolicy(path), raw_arrays), **fact, onnx=str(path))
 
     return runners, facts
+
+
+def compiled_runner(module: nn.Module, inputs: list[Tensor]) -> Runner:
+    """One call of a ``torch.compile``'d copy of ``module`` (static shapes: batch 1)."""
+    copy = deepcopy(module)
+    copy.compile(dynamic=False)
+    return lambda: copy(*inputs)
 
 
 def batched_runners(out_dir: Path) -> dict[str, Runner]:
@@ -330,7 +348,7 @@ def ratio_rows(rows: dict) -> list[dict]:
         baselines = {"ACT": SIZE_PAIRS[model]}
         baselines.update({chain: dp_model(size, chain) for chain in DP_CHAINS})
         for column, baseline in baselines.items():
-            for backend in (EAGER, ORT):
+            for backend in (EAGER, COMPILED, ORT):
                 base = rows.get(f"{baseline} | {backend} | {obs} | {h}")
                 rcp = rows.get(f"{model} | {backend} | {obs} | {h}")
                 if base and rcp:
@@ -548,6 +566,9 @@ def main() -> None:
     parser.add_argument(
         "--obs", nargs="+", choices=OBS_SETS, default=list(OBS_SETS), help="observation sets"
     )
+    parser.add_argument(
+        "--compile", action="store_true", help="also time RCP and ACT under torch.compile"
+    )
     args = parser.parse_args()
     horizons = [16] if args.quick else [4, 16, 64]
     calls, warmup = (40, 5) if args.quick else (200, 13)  # warm-up per block; 4 blocks
@@ -557,7 +578,7 @@ def main() -> None:
     for obs in args.obs:
         for horizon in horizons:
             print(f"exporting the models for {obs}, H={horizon}", flush=True)
-            r, f = build(horizon, obs, args.onnx_dir)
+            r, f = build(horizon, obs, args.onnx_dir, args.compile)
             runners.update(r)
             facts.update(f)
     print(f"timing {len(runners)} models", flush=True)

@@ -122,6 +122,7 @@ class EvalConfig:
     sampler: str | None = None  # DP: ddpm | ddim from the same weights; None: the model's
     inference_steps: int | None = None  # DP with ddim: denoising steps; None: the model's
     reward_shaping: bool = False  # robosuite's shaped reward: each episode's maximum, its stage
+    compile: bool = False  # backend torch: torch.compile (inductor) the policy before it acts
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -134,6 +135,8 @@ class EvalConfig:
             raise ValueError(
                 f"eval.quantize={self.quantize} needs eval.backend=onnx, got {self.backend!r}"
             )
+        if self.compile and self.backend != "torch":
+            raise ValueError(f"eval.compile=true compiles the torch policy, not {self.backend!r}")
         if self.episodes < 1:
             raise ValueError(f"eval.episodes must be >= 1, got {self.episodes}")
         if self.workers < 1 or self.workers > self.episodes:
@@ -242,6 +245,8 @@ def make_chunk_actor(
         policy = PolicySpec(**spec).build()
         policy.load_state_dict(state_dict)
         apply_acting_options(policy, config)
+        if config.compile:  # once per process: about a minute for RCP small on one core
+            policy.compile(dynamic=False)
         chunker = make_actor(policy.eval())
     horizon = chunker_horizon(chunker)
     return executor(

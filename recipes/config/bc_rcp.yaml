@@ -59,6 +59,7 @@ eval:
   video_episodes: 3
   backend: torch      # torch | onnx: export policy.onnx (full depth) and act with onnxruntime
   quantize: null      # null | int8 | int8_channel (backend onnx): also write policy_<quantize>.onnx and act with it
+  compile: false      # backend torch: torch.compile (inductor) the policy first, in each evaluation process (docs/export.md "torch.compile")
   parent_latents: true  # false (RCP): every level reads the null latent, as segment mode trains; for train.segment_ratio=1.0
   reward_shaping: false  # true: robosuite's shaped reward; results.json gets each episode's maximum (its stage, for a failed one)
 
