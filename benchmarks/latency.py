@@ -4,7 +4,8 @@ for batches of parallel envs.
 
     python benchmarks/latency.py                 # writes docs/results/latency.{json,md,png}
     python benchmarks/latency.py --quick --out-dir /tmp/latency --onnx-dir /tmp/latency/onnx
-                                                 # H=16 only, fewer calls (a smoke run)
+                                                 # state at H=16 and 64, fewer calls, no DP or
+                                                 # batch rows: issue 48's goal rows in minutes
     python benchmarks/latency.py --compile ...   # RCP and ACT also under torch.compile (inductor)
 
 Random weights, dummy observations in the Lift layout, batch 1, every model in interleaved blocks
@@ -293,43 +294,45 @@ def dp_goals(rows: dict) -> list[tuple[str, float, bool]]:
     return out
 
 
-def goals(rows: dict, peak: float) -> list[tuple[str, float, bool]]:
-    def ms(model: str, runtime: str, obs: str, h: int) -> float | None:
-        row = rows.get(f"{model} | {runtime} | {obs} | {h}")
-        return None if row is None else row["median_ms"]
+def with_bounds(rows: dict, peak: float) -> dict:
+    """Each row with its chunk's FLOP bound (its FLOPs at the sgemm ``peak`` of the same run, in
+    GFLOP/s) and the measured time's share of it."""
+    for row in rows.values():
+        if "flops" in row:
+            row["bound_ms"] = row["flops"] / (peak * 1e9) * 1e3
+            row["share_of_bound"] = row["bound_ms"] / row["median_ms"]
+    return rows
 
-    rcp = lambda obs, h, runtime=ORT: ms("RCP base", runtime, obs, h)  # noqa: E731
+
+def goals(rows: dict) -> list[tuple[str, float, bool]]:
+    """Issue 48's CPU goals, from rows timed in one run (:func:`with_bounds`): RCP base's share
+    of its FLOP bound, its speed-up over ACT at the paper's size, int8 against fp32."""
+
+    def row(model: str, runtime: str, h: int) -> dict | None:
+        return rows.get(f"{model} | {runtime} | state | {h}")
+
     out = []
-    if rcp("state", 16) is not None:
-        act = ms("ACT", ORT, "state", 16) / rcp("state", 16)
-        out.append(
-            (
-                "RCP base onnxruntime >= 3x faster than ACT (paper size) onnxruntime at H=16 (state)",
-                act,
-                act >= 3,
+    for runtime, bound in ((ORT, 0.5), (COMPILED, 0.25)):
+        rcp = row("RCP base", runtime, 16)
+        if rcp is not None and "share_of_bound" in rcp:
+            share = rcp["share_of_bound"]
+            goal = f"RCP base {runtime} state H=16 >= {bound:.0%} of its FLOP bound"
+            out.append((goal, share, share >= bound))
+    for h, bound in ((16, 2.0), (64, 2.5)):
+        rcp, act = row("RCP base", ORT, h), row("ACT", ORT, h)
+        if rcp is not None and act is not None:
+            ratio = act["median_ms"] / rcp["median_ms"]
+            goal = (
+                f"RCP base onnxruntime >= {bound:g}x faster than ACT (paper size) at H={h} (state)"
             )
-        )
-        int8 = rcp("state", 16, ORT_INT8)
-        gain = rcp("state", 16) / int8
-        out.append(("RCP int8 >= 1.5x faster than fp32 at H=16 (state)", gain, gain >= 1.5))
-        out.append(("RCP int8 state H=16 <= 3 ms", int8, int8 <= 3))
-        channel = rcp("state", 16, ORT_INT8_CHANNEL)
-        gain = rcp("state", 16) / channel
-        out.append(
-            ("RCP int8 per channel >= 1.5x faster than fp32 at H=16 (state)", gain, gain >= 1.5)
-        )
-        out.append(("RCP int8 per channel state H=16 <= 3 ms", channel, channel <= 3))
-        out.append(("RCP state H=16 <= 3 ms", rcp("state", 16), rcp("state", 16) <= 3))
-    if rcp("state", 64) is not None:
-        out.append(("RCP state H=64 <= 10 ms", rcp("state", 64), rcp("state", 64) <= 10))
-        share = rows[f"RCP base | {ORT} | state | 64"]["gflops"] / peak
-        out.append(("RCP state H=64 >= 25% of the sgemm peak", share, share >= 0.25))
-    if rcp("rgb", 16) is not None:
-        out.append(
-            ("RCP rgb (84x84, 2 cameras) H=16 <= 10 ms", rcp("rgb", 16), rcp("rgb", 16) <= 10)
-        )
-    if rcp("rgb224", 16) is not None:
-        out.append(("RCP rgb224 H=16 <= 15 ms", rcp("rgb224", 16), rcp("rgb224", 16) <= 15))
+            out.append((goal, ratio, ratio >= bound))
+    fp32 = row("RCP base", ORT, 16)
+    for runtime in (ORT_INT8, ORT_INT8_CHANNEL):
+        int8 = row("RCP base", runtime, 16)
+        if fp32 is not None and int8 is not None:
+            gain = fp32["median_ms"] / int8["median_ms"]
+            goal = f"RCP base {runtime} >= 1.5x faster than fp32 at H=16 (state; one run of 3)"
+            out.append((goal, gain, gain >= 1.5))
     return out
 
 
@@ -511,17 +514,20 @@ def time_dp(
 
 
 def rows_table(rows: dict, peak: float) -> list[str]:
-    """One markdown row per timed model: ms per chunk and per action, Hz, params, GFLOP/s."""
+    """One markdown row per timed model: ms per chunk and per action, Hz, params, GFLOP/s and
+    the chunk's FLOP bound (its FLOPs at the sgemm peak)."""
     lines = [
-        "| model | runtime | obs | H | ms / chunk | ms / action | Hz / chunk | params | GFLOP/s (share of peak) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| model | runtime | obs | H | ms / chunk | ms / action | Hz / chunk | params | GFLOP/s (share of peak) | FLOP bound ms |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for key, row in rows.items():
         model, backend, obs, h = key.split(" | ")
         rate = f"{row['gflops']:.0f} ({row['gflops'] / peak:.0%})" if "gflops" in row else ""
+        bound = f"{row['bound_ms']:.2f}" if "bound_ms" in row else ""
         lines.append(
             f"| {model} | {backend} | {obs} | {h} | {row['median_ms']:.2f} | "
-            f"{row['ms_per_action']:.3f} | {row['hz_per_chunk']:.0f} | {row['params'] / 1e6:.1f} M | {rate} |"
+            f"{row['ms_per_action']:.3f} | {row['hz_per_chunk']:.0f} | "
+            f"{row['params'] / 1e6:.1f} M | {rate} | {bound} |"
         )
     return lines
 
@@ -560,22 +566,31 @@ def main() -> None:
     import onnxruntime
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="H=16, 40 timed calls (smoke run)")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="state, H=16 and 64, 40 timed calls, no DP or batch rows: every issue-48 goal row",
+    )
     parser.add_argument("--out-dir", type=Path, default=ROOT / "docs" / "results")
     parser.add_argument("--onnx-dir", type=Path, default=ROOT / "outputs" / "onnx")
     parser.add_argument(
-        "--obs", nargs="+", choices=OBS_SETS, default=list(OBS_SETS), help="observation sets"
+        "--obs",
+        nargs="+",
+        choices=OBS_SETS,
+        default=None,
+        help="observation sets (default: all; --quick: state)",
     )
     parser.add_argument(
         "--compile", action="store_true", help="also time RCP and ACT under torch.compile"
     )
     args = parser.parse_args()
-    horizons = [16] if args.quick else [4, 16, 64]
+    horizons = [16, 64] if args.quick else [4, 16, 64]
+    obs_sets = args.obs or (["state"] if args.quick else list(OBS_SETS))
+    extras = "state" in obs_sets and not args.quick  # DP's run and the batched run
     calls, warmup = (40, 5) if args.quick else (200, 13)  # warm-up per block; 4 blocks
-    dp_calls = 4 if args.quick else 12  # a DP-100 chunk at the paper's size takes seconds
-    batch_calls = 20 if args.quick else 100
+    dp_calls, batch_calls = 12, 100  # a DP-100 chunk at the paper's size takes seconds
     runners, facts = {}, {}
-    for obs in args.obs:
+    for obs in obs_sets:
         for horizon in horizons:
             print(f"exporting the models for {obs}, H={horizon}", flush=True)
             r, f = build(horizon, obs, args.onnx_dir, args.compile)
@@ -584,17 +599,16 @@ def main() -> None:
     print(f"timing {len(runners)} models", flush=True)
     peak = sgemm_peak_gflops()
     timed = interleaved_median_ms(runners, calls=calls, warmup=warmup, progress=True)
-    rows = timed_rows(timed, facts)
+    rows = with_bounds(timed_rows(timed, facts), peak)
     batched = {}
-    if "state" in args.obs:
+    if extras:
         batched = interleaved_median_ms(
             batched_runners(args.onnx_dir), calls=batch_calls, warmup=3, progress=True
         )
     for key, t in batched.items():
         t["chunks_per_s"] = int(key.split(" | ")[-1]) * 1e3 / t["median_ms"]
-    dp_rows = (
-        time_dp(horizons, runners, facts, args.onnx_dir, dp_calls) if "state" in args.obs else {}
-    )
+    dp_rows = time_dp(horizons, runners, facts, args.onnx_dir, dp_calls) if extras else {}
+    with_bounds(dp_rows, peak)
     peak_after = sgemm_peak_gflops()  # a machine that got busier during the run shows it here
     results = {
         "machine": machine(),
@@ -610,11 +624,11 @@ def main() -> None:
         "batched": batched,
         "goals": [
             {"goal": g, "measured": m, "holds": ok}
-            for g, m, ok in [*goals(rows, peak), *dp_goals(dp_rows)]
+            for g, m, ok in [*goals(rows), *dp_goals(dp_rows)]
         ],
         "dp": {"calls": dp_calls, "rows": dp_rows, "ratios": ratio_rows(dp_rows)},
     }
-    missed = any(not g["holds"] for g in results["goals"] if "RCP state" in g["goal"])
+    missed = any(not g["holds"] for g in results["goals"] if "FLOP bound" in g["goal"])
     profile_key = f"RCP base | {ORT} | state | 16"
     if missed and profile_key in rows:
         profile = onnx_op_profile(rows[profile_key]["onnx"])

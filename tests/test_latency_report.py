@@ -73,3 +73,45 @@ def test_dp_goals_divide_the_paper_size_chains_by_rcp_base_at_h16():
     assert ddpm[1:] == (pytest.approx(9.0), False) and "10x faster than DP-100" in ddpm[0]
     assert ddim[1:] == (pytest.approx(1.1), True) and "1x faster than DP-10" in ddim[0]
     assert latency.dp_goals({}) == []
+
+
+def test_every_row_gets_its_flop_bound_and_the_goals_read_it():
+    rows = {
+        "RCP base | onnxruntime | state | 16": row(4.0, 400_000_000),
+        "RCP base | torch compile | state | 16": row(10.0, 400_000_000),
+        "RCP base | onnxruntime int8 | state | 16": row(2.0, 400_000_000),
+        "ACT | onnxruntime | state | 16": row(10.0, 1_100_000_000),
+        "RCP base | onnxruntime | state | 64": row(20.0),
+        "ACT | onnxruntime | state | 64": row(45.0),
+    }
+    latency.with_bounds(rows, peak=200.0)  # GFLOP/s: 400 MFLOP take 2 ms at the peak
+    assert rows["RCP base | onnxruntime | state | 16"]["bound_ms"] == pytest.approx(2.0)
+    assert rows["RCP base | onnxruntime | state | 16"]["share_of_bound"] == pytest.approx(0.5)
+    assert "bound_ms" not in rows["RCP base | onnxruntime | state | 64"]  # no FLOP count
+    measured = {goal: (value, holds) for goal, value, holds in latency.goals(rows)}
+    assert measured == {
+        "RCP base onnxruntime state H=16 >= 50% of its FLOP bound": (pytest.approx(0.5), True),
+        "RCP base torch compile state H=16 >= 25% of its FLOP bound": (pytest.approx(0.2), False),
+        "RCP base onnxruntime >= 2x faster than ACT (paper size) at H=16 (state)": (
+            pytest.approx(2.5),
+            True,
+        ),
+        "RCP base onnxruntime >= 2.5x faster than ACT (paper size) at H=64 (state)": (
+            pytest.approx(2.25),
+            False,
+        ),
+        "RCP base onnxruntime int8 >= 1.5x faster than fp32 at H=16 (state; one run of 3)": (
+            pytest.approx(2.0),
+            True,
+        ),
+    }
+    table = "\n".join(
+        latency.rows_table(
+            {k: {**v, "ms_per_action": 1, "hz_per_chunk": 1, "params": 1} for k, v in rows.items()},
+            200.0,
+        )
+    )
+    (line,) = [
+        x for x in table.splitlines() if x.startswith("| RCP base | onnxruntime | state | 16 ")
+    ]
+    assert line.endswith("| 2.00 |")  # the bound, last
