@@ -446,7 +446,7 @@ def markdown(results: dict, calls: int, warmup: int, batch_calls: int) -> list[s
         lines += dp_markdown(results["dp"], peak)
     lines += ["", "| goal | measured | holds |", "|---|---|---|"]
     for g in results["goals"]:
-        if "peak" in g["goal"]:
+        if "peak" in g["goal"] or "bound" in g["goal"]:
             value = f"{g['measured']:.1%}"
         elif "faster" in g["goal"]:
             value = f"{g['measured']:.2f}x"
