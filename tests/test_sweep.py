@@ -32,6 +32,14 @@ def make_sweep(tmp_path, runner, name="horizon", values=(16, 64), run_name=None,
     )
 
 
+def report_grid(tmp_path, **kwargs):
+    """The report grid's cells under ``runs/success``, its summary under ``docs``."""
+    return Grid(
+        tmp_path, Path("runs/success"), tmp_path / "docs" / "success.json", RECIPE_CONFIGS,
+        episodes=3, **kwargs,
+    )  # fmt: skip
+
+
 def test_every_value_runs_its_own_grid_and_the_summary_has_a_row_per_value(tmp_path):
     runner = FakeRecipe(tmp_path)
     lines = []
@@ -104,14 +112,7 @@ def test_policies_outside_a_sweep_are_refused(tmp_path):
 def test_the_default_value_reuses_the_report_grids_cells(tmp_path):
     """``model.horizon=16`` trains and acts as the report grid's command: its cells are reused,
     and only the other values train."""
-    report = Grid(
-        tmp_path,
-        Path("runs/success"),
-        tmp_path / "docs" / "success.json",
-        RECIPE_CONFIGS,
-        episodes=3,
-        runner=FakeRecipe(tmp_path),
-    )
+    report = report_grid(tmp_path, runner=FakeRecipe(tmp_path))
     report.run(cells(["Square"], ["rcp", "act"], [0]), log=lambda _: None)
     runner, lines = FakeRecipe(tmp_path), []
     run = make_sweep(tmp_path, runner, reuse_from=report)
@@ -239,23 +240,10 @@ def test_each_row_is_paired_with_its_policy_at_the_default_value(tmp_path):
 def test_a_sweep_on_other_seeds_trains_its_own_default_cell(tmp_path):
     """The report grid's run of a cell, evaluated on the report seeds, is not reused (nor an
     error) for a sweep on the tuning seeds: the sweep trains its own."""
-    report = Grid(
-        tmp_path,
-        Path("runs/success"),
-        tmp_path / "docs" / "success.json",
-        RECIPE_CONFIGS,
-        episodes=3,
-        runner=FakeRecipe(tmp_path),
+    report_grid(tmp_path, runner=FakeRecipe(tmp_path)).run(
+        cells(["Square"], ["rcp"], [0]), log=lambda _: None
     )
-    report.run(cells(["Square"], ["rcp"], [0]), log=lambda _: None)
-    on_tuning_seeds = Grid(
-        tmp_path,
-        Path("runs/success"),
-        tmp_path / "docs" / "success.json",
-        RECIPE_CONFIGS,
-        episodes=3,
-        seed_offset=2_000_000,
-    )
+    on_tuning_seeds = report_grid(tmp_path, seed_offset=2_000_000)
     runner = FakeRecipe(tmp_path)
     run = make_sweep(
         tmp_path, runner, values=(16,), reuse_from=on_tuning_seeds, seed_offset=2_000_000

@@ -4,7 +4,6 @@ the prior mean (``z = 0``: no CVAE encoder in the graph), as ``ACTPolicy`` runs 
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Any
@@ -15,16 +14,11 @@ from torch import Tensor, nn
 from torchrl.modules.models import ACTModel
 
 from rcp_modules.baselines.act import ACTPolicy
-from rcp_modules.benchmarking import TIMING_PROTOCOL, interleaved_median_ms, machine
 from rcp_modules.deploy.onnx_export import (
-    BATCH_AXIS,
-    EXPORTER,
-    OPSET,
     export_graph,
     random_observations,
 )
-from rcp_modules.deploy.onnx_parity import check_tolerance, parity_entry
-from rcp_modules.files import write_atomic
+from rcp_modules.deploy.onnx_parity import baseline_record, batch1_latency, parity_entry
 from rcp_modules.keys import ACTION_CHUNK, flat_name
 
 __all__ = ["ACTChunk", "act_metadata", "export_act", "export_act_for_acting"]
@@ -95,44 +89,20 @@ def export_act_for_acting(
         ]  # fmt: skip
         by_batch[batch] = float(max(errors))
     sources = {"random": {"n": n_observations, "max_abs_err_by_batch": by_batch}}
-    record = {
-        "model": path.name,
-        **act_metadata(policy),
-        "inputs": runtime.input_descriptions(),
-        "output": {
-            "name": flat_name(ACTION_CHUNK),
-            "shape": [BATCH_AXIS, policy.horizon, policy.action_dim],
-            "dtype": "float32",
-        },
-        **parity_entry(sources, tolerance),
-        "opset": OPSET,
-        "exporter": EXPORTER,
-        "torch": torch.__version__,
-        "latency_batch1": _latency(policy, runtime, timing_calls),
-    }
-    write_atomic(path.with_suffix(".json"), json.dumps(record, indent=2))
-    check_tolerance(record, path, tolerance)
-    return record
+    return baseline_record(
+        path,
+        runtime,
+        act_metadata(policy),
+        (policy.horizon, policy.action_dim),
+        parity_entry(sources, tolerance),
+        (lambda: _latency(policy, runtime, timing_calls)) if timing_calls else None,
+        tolerance,
+    )
 
 
 def _latency(policy: ACTPolicy, runtime: Any, calls: int) -> dict[str, Any]:
-    """Median ms per chunk at batch 1, eager and onnxruntime timed in one interleaved run."""
     inputs = random_observations(policy, 1)
     arrays = [x.numpy() for x in inputs]
-    with torch.inference_mode():
-        timed = interleaved_median_ms(
-            {"torch_eager_ms": lambda: policy(*inputs), "onnxruntime_ms": lambda: runtime.run(*arrays)},
-            calls=calls,
-        )  # fmt: skip
-    eager, ort = timed["torch_eager_ms"]["median_ms"], timed["onnxruntime_ms"]["median_ms"]
-    return {
-        "torch_eager_ms": eager,
-        "onnxruntime_ms": ort,
-        "speedup": eager / ort,
-        "timed_calls": timed["torch_eager_ms"]["timed_calls"],
-        "torch_threads": torch.get_num_threads(),
-        "onnxruntime_intra_op_threads": runtime.threads,
-        "method": f"{TIMING_PROTOCOL}; torch eager under inference_mode, onnxruntime "
-        "CPUExecutionProvider with every graph optimisation; both in one run",
-        "machine": machine(),
-    }
+    return batch1_latency(
+        lambda: policy(*inputs), lambda: runtime.run(*arrays), runtime.threads, calls
+    )

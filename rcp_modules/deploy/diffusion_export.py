@@ -11,7 +11,6 @@ noise added after each step ``t > 0``, in the order the eager policy draws them,
 
 from __future__ import annotations
 
-import json
 import os
 import tempfile
 from collections.abc import Sequence
@@ -24,19 +23,15 @@ from torch import Tensor, nn
 
 from rcp_modules.baselines.diffusion import DiffusionPolicy
 from rcp_modules.baselines.diffusion_schedule import draw_noise
-from rcp_modules.benchmarking import TIMING_PROTOCOL, interleaved_median_ms, machine
 from rcp_modules.deploy.onnx_compose import GraphAssembly
 from rcp_modules.deploy.onnx_export import (
     BATCH_AXIS,
-    EXPORTER,
-    OPSET,
     RunOnnx,
     export_graph,
     random_observations,
     save_checked,
 )
-from rcp_modules.deploy.onnx_parity import check_tolerance, parity_entry
-from rcp_modules.files import write_atomic
+from rcp_modules.deploy.onnx_parity import baseline_record, batch1_latency, parity_entry
 from rcp_modules.keys import ACTION_CHUNK, flat_name
 
 __all__ = [
@@ -275,28 +270,12 @@ def chain_latency(chain: DenoisingChain, runtime: Any, calls: int) -> dict[str, 
     arrays = [x.numpy() for x in inputs]
     shape = (1, chain.draws, policy.config.horizon, policy.action_dim)
     rng = np.random.default_rng(0)
-    with torch.inference_mode():
-        timed = interleaved_median_ms(
-            {
-                "torch_eager_ms": lambda: policy(*inputs),
-                "onnxruntime_ms": lambda: runtime.run(
-                    *arrays, rng.standard_normal(shape, dtype=np.float32)
-                ),
-            },
-            calls=calls,
-        )
-    eager, ort = timed["torch_eager_ms"]["median_ms"], timed["onnxruntime_ms"]["median_ms"]
-    return {
-        "torch_eager_ms": eager,
-        "onnxruntime_ms": ort,
-        "speedup": eager / ort,
-        "timed_calls": timed["torch_eager_ms"]["timed_calls"],
-        "torch_threads": torch.get_num_threads(),
-        "onnxruntime_intra_op_threads": runtime.threads,
-        "method": f"{TIMING_PROTOCOL}; torch eager under inference_mode, onnxruntime "
-        "CPUExecutionProvider with every graph optimisation; both in one run",
-        "machine": machine(),
-    }
+    return batch1_latency(
+        lambda: policy(*inputs),
+        lambda: runtime.run(*arrays, rng.standard_normal(shape, dtype=np.float32)),
+        runtime.threads,
+        calls,
+    )
 
 
 def export_diffusion_for_acting(
@@ -324,22 +303,12 @@ def export_diffusion_for_acting(
     observations = random_observations(policy, n_observations, torch.Generator().manual_seed(0))
     by_batch = {b: float(chain_errors(chain, runtime.run, observations, b).max()) for b in (1, 8)}
     sources = {"random": {"n": n_observations, "max_abs_err_by_batch": by_batch}}
-    record = {
-        "model": path.name,
-        **chain_metadata(chain),
-        "inputs": runtime.input_descriptions(),
-        "output": {
-            "name": flat_name(ACTION_CHUNK),
-            "shape": [BATCH_AXIS, policy.config.n_action_steps, policy.action_dim],
-            "dtype": "float32",
-        },
-        **parity_entry(sources, tolerance, "PyTorch eager (fp32), the same noise draws"),
-        "opset": OPSET,
-        "exporter": EXPORTER,
-        "torch": torch.__version__,
-    }
-    if timing_calls:
-        record["latency_batch1"] = chain_latency(chain, runtime, timing_calls)
-    write_atomic(path.with_suffix(".json"), json.dumps(record, indent=2))
-    check_tolerance(record, path, tolerance)
-    return record
+    return baseline_record(
+        path,
+        runtime,
+        chain_metadata(chain),
+        (policy.config.n_action_steps, policy.action_dim),
+        parity_entry(sources, tolerance, "PyTorch eager (fp32), the same noise draws"),
+        (lambda: chain_latency(chain, runtime, timing_calls)) if timing_calls else None,
+        tolerance,
+    )

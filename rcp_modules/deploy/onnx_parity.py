@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +16,9 @@ from torch import Tensor
 
 from rcp_modules.benchmarking import TIMING_PROTOCOL, interleaved_median_ms, machine
 from rcp_modules.deploy.onnx_export import (
+    BATCH_AXIS,
+    EXPORTER,
+    OPSET,
     RunOnnx,
     export_onnx,
     export_record,
@@ -23,9 +26,12 @@ from rcp_modules.deploy.onnx_export import (
     random_observations,
 )
 from rcp_modules.files import write_atomic
+from rcp_modules.keys import ACTION_CHUNK, flat_name
 from rcp_modules.policy.cascade import RecursiveCascadePolicy
 
 __all__ = [
+    "baseline_record",
+    "batch1_latency",
     "check_tolerance",
     "chunk_errors",
     "export_and_check",
@@ -145,6 +151,62 @@ def check_tolerance(record: dict[str, Any], path: Path, tolerance: float | None)
             f"{path}: onnxruntime differs from PyTorch by {record['max_abs_err']:.3g} "
             f"(> {tolerance:g}) in raw action units; see {path.with_suffix('.json')}"
         )
+
+
+def baseline_record(
+    path: Path,
+    runtime: Any,
+    metadata: dict[str, Any],
+    output_shape: tuple[int, int],
+    parity_record: dict[str, Any],
+    latency: Callable[[], dict[str, Any]] | None,
+    tolerance: float | None,
+) -> dict[str, Any]:
+    """A baseline graph's export record (its ``metadata``, inputs, output ``[batch, rows, A]``,
+    :func:`parity_entry`, exporter and ``latency()``'s timing), written beside it as
+    ``<graph>.json``; raises ``ValueError`` beyond ``tolerance``, after writing it."""
+    record = {
+        "model": path.name,
+        **metadata,
+        "inputs": runtime.input_descriptions(),
+        "output": {
+            "name": flat_name(ACTION_CHUNK),
+            "shape": [BATCH_AXIS, *output_shape],
+            "dtype": "float32",
+        },
+        **parity_record,
+        "opset": OPSET,
+        "exporter": EXPORTER,
+        "torch": torch.__version__,
+    }
+    if latency is not None:
+        record["latency_batch1"] = latency()
+    write_atomic(path.with_suffix(".json"), json.dumps(record, indent=2))
+    check_tolerance(record, path, tolerance)
+    return record
+
+
+def batch1_latency(
+    eager: Callable[[], object], onnx: Callable[[], object], onnx_threads: int, calls: int
+) -> dict[str, Any]:
+    """A baseline graph's ``latency_batch1`` record: one eager and one onnxruntime call at batch
+    1, timed against each other in one interleaved run."""
+    with torch.inference_mode():
+        timed = interleaved_median_ms(
+            {"torch_eager_ms": eager, "onnxruntime_ms": onnx}, calls=calls
+        )
+    eager_ms, ort_ms = timed["torch_eager_ms"]["median_ms"], timed["onnxruntime_ms"]["median_ms"]
+    return {
+        "torch_eager_ms": eager_ms,
+        "onnxruntime_ms": ort_ms,
+        "speedup": eager_ms / ort_ms,
+        "timed_calls": timed["torch_eager_ms"]["timed_calls"],
+        "torch_threads": torch.get_num_threads(),
+        "onnxruntime_intra_op_threads": onnx_threads,
+        "method": f"{TIMING_PROTOCOL}; torch eager under inference_mode, onnxruntime "
+        "CPUExecutionProvider with every graph optimisation; both in one run",
+        "machine": machine(),
+    }
 
 
 def latency_entries(
