@@ -227,6 +227,9 @@ def test_it_acts_in_the_env_on_the_observation_history_its_windows_were_built_wi
         spec.to_dict(), policy.state_dict(), kwargs, evaluation, progress=False
     )
     assert result.n_episodes == 1 and result.lengths == [6]
+    ensembled = EvalConfig(episodes=1, execution="ensemble")  # temporal ensembling: an option
+    result = evaluate_policy(spec.to_dict(), policy.state_dict(), kwargs, ensembled, progress=False)
+    assert result.n_episodes == 1 and result.lengths == [6]
 
 
 def test_it_acts_through_onnxruntime_as_in_torch(tmp_path):
