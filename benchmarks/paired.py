@@ -3,6 +3,7 @@ same evaluation seeds, one pair per episode (e.g. one checkpoint acting two ways
 
     python benchmarks/paired.py docs/results/parent_latents/square_rcp_null_latents.json \
         docs/results/success.json
+    python benchmarks/paired.py RUN_DIR_A RUN_DIR_B   # two recipe runs (their results.json)
 
 Prints, per task and policy both summaries have, the first grid's pooled success minus the
 second's, a normal-approximation 95% interval over the pairs, and the episodes only one solved.
@@ -18,13 +19,16 @@ import argparse
 import json
 from pathlib import Path
 
+from rcp_modules.experiments.cells import shaped_rewards
 from rcp_modules.experiments.statistics import paired_between
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("summary", type=Path, help="a grid's summary .json (the first side)")
-    parser.add_argument("baseline", type=Path, help="the grid's summary .json it is compared with")
+    parser.add_argument(
+        "summary", type=Path, help="a grid's summary .json, or a run's directory (the first side)"
+    )
+    parser.add_argument("baseline", type=Path, help="the same, compared with")
     parser.add_argument(
         "--measure",
         choices=("success", "max_reward"),
@@ -32,7 +36,7 @@ def main() -> None:
         help="what is paired per episode: success, or the largest shaped reward",
     )
     args = parser.parse_args()
-    cells = [json.loads(path.read_text())["cells"] for path in (args.summary, args.baseline)]
+    cells = [load_cells(path) for path in (args.summary, args.baseline)]
     rewards = args.measure == "max_reward"
     if rewards and not all("max_reward" in r for c in cells for r in c):
         parser.error("--measure max_reward needs grids evaluated with eval.reward_shaping=true")
@@ -71,6 +75,24 @@ def main() -> None:
     )
     print("|---|---|---|---|---|---|---|---|")
     print("\n".join(rows))
+
+
+def load_cells(path: Path) -> list[dict]:
+    """A grid summary's cells, or one recipe run's (a directory or its ``results.json``) as one
+    cell: its env, policy and training seed, and its episodes."""
+    results_file = path / "results.json" if path.is_dir() else path
+    loaded = json.loads(results_file.read_text())
+    if "cells" in loaded:
+        return loaded["cells"]
+    episodes = loaded["episodes"]
+    cell = {
+        "task": loaded["env"],
+        "policy": loaded["policy"],
+        "seed": loaded["training"]["seed"],
+        "eval_seeds": episodes["seeds"],
+        "success": [bool(s) for s in episodes["success"]],
+    }
+    return [{**cell, **shaped_rewards(loaded)}]
 
 
 def baseline_policy(cells: list[dict], task: str, policy: str) -> str | None:

@@ -20,7 +20,7 @@ from rcp_modules.experiments.statistics import (
     summarize,
 )
 from rcp_modules.train.run_config import training_settings
-from tests.helpers import RECIPE_CONFIGS
+from tests.helpers import RECIPE_CONFIGS, load_script
 from tests.test_recipe import ROOT, SHORT_RUN, TINY
 
 REPORT_SEEDS = (0, 1, 2)
@@ -655,3 +655,25 @@ def test_paired_script_pairs_one_policy_with_another_and_refuses_grids_that_shar
     )
     assert done.returncode == 2 and done.stdout == ""
     assert "no cells pair" in done.stderr and "other_task.json" in done.stderr
+
+
+def test_paired_script_reads_a_recipe_runs_results_as_one_cell(tmp_path):
+    """Two runs of one checkpoint acting two ways, paired from their results.json alone."""
+    paired = load_script("benchmarks/paired.py")
+    for name, success in (("a", [1, 1, 0, 1]), ("b", [1, 0, 0, 0])):
+        (tmp_path / name).mkdir()
+        results = {
+            "env": "NutAssemblySquare", "policy": "dp", "training": {"seed": 0},
+            "evaluation": {"reward_shaping": False},
+            "episodes": {"seeds": [10, 11, 12, 13], "success": success, "length": [5] * 4},
+        }  # fmt: skip
+        (tmp_path / name / "results.json").write_text(json.dumps(results))
+    (a,), (b,) = (paired.load_cells(tmp_path / n) for n in ("a", "b"))
+    assert (a["task"], a["policy"], a["seed"], a["eval_seeds"]) == (
+        "NutAssemblySquare",
+        "dp",
+        0,
+        [10, 11, 12, 13],
+    )
+    pair = paired_between([a], [b])
+    assert pair["mean_difference"] == 0.5 and (pair["a_only"], pair["b_only"]) == (2, 0)
