@@ -185,26 +185,47 @@ def _parameters(module: torch.nn.Module) -> int:
 
 
 def latency(
-    horizons: list[int], size: str, device: torch.device, calls: int, warmup: int, graphs: bool
+    horizons: list[int],
+    size: str,
+    device: torch.device,
+    calls: int,
+    warmup: int,
+    graphs: bool,
+    on_rows: Callable[[dict[str, Any]], None],
 ) -> dict[str, Any]:
-    """Median ms per chunk of every model, per horizon in one interleaved run (eager, and
-    replayed CUDA graphs where ``graphs``), with RCP's speed-up over each other model."""
-    rows, errors = [], []
+    """Median ms per chunk of every model, per horizon in one interleaved run in eager, then in
+    one of the CUDA graphs that captured (``graphs``), with RCP's speed-up over each other
+    model. ``on_rows`` gets the result so far after each run: a failed capture can leave the
+    device unusable, so eager's rows are kept first."""
+    result: dict[str, Any] = {"rows": [], "capture_errors": [], "speedups": []}
     for horizon in horizons:
         built = models(horizon, size, device)
-        runners, params = {}, {}
-        for name, (run, n) in built.items():
-            runners[f"{name} | eager"], params[name] = synchronized(run, device), n
-            if graphs:
+        params = {name: n for name, (_, n) in built.items()}
+        runs = [("eager", {name: synchronized(run, device) for name, (run, _) in built.items()})]
+        if graphs:
+            captured = {}
+            for name, (run, _) in built.items():
                 try:
-                    runners[f"{name} | cuda graph"] = cuda_graph(run)
-                except RuntimeError as error:  # e.g. a host sync inside the forward
-                    errors.append({"model": name, "H": horizon, "error": str(error)[:500]})
-        timed = interleaved_median_ms(runners, calls=calls, warmup=warmup, progress=True)
-        for key, t in timed.items():
-            name, mode = key.split(" | ")
-            rows.append({"model": name, "mode": mode, "H": horizon, "params": params[name], **t})
-    return {"rows": rows, "capture_errors": errors, "speedups": speedups(rows)}
+                    captured[name] = cuda_graph(run)
+                except Exception as error:  # e.g. a host-to-device copy inside the forward
+                    result["capture_errors"].append(
+                        {
+                            "model": name,
+                            "H": horizon,
+                            "error": f"{type(error).__name__}: {error}"[:500],
+                        }
+                    )
+            runs.append(("cuda graph", captured))
+        for mode, runners in runs:
+            if not runners:
+                continue
+            timed = interleaved_median_ms(runners, calls=calls, warmup=warmup, progress=True)
+            for name, t in timed.items():
+                row = {"model": name, "mode": mode, "H": horizon, "params": params[name], **t}
+                result["rows"].append(row)
+            result["speedups"] = speedups(result["rows"])
+            on_rows(result)
+    return result
 
 
 def speedups(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -281,12 +302,16 @@ def main() -> None:
     save("train")
     record["parity"] = parity_check(policy)
     save("parity")
-    record["latency"] = {
-        "method": f"{TIMING_PROTOCOL}; batch 1, torch eager under inference_mode, each call "
-        "followed by a device synchronisation; fp32 (TF32 off); random weights",
-        "sizes": size,
-        **latency(horizons, size, device, calls, warmup, graphs),
-    }
+    method = (
+        f"{TIMING_PROTOCOL}; batch 1, torch eager under inference_mode, each call followed by a "
+        "device synchronisation; fp32 (TF32 off); random weights"
+    )
+
+    def timed_so_far(result: dict[str, Any]) -> None:
+        record["latency"] = {"method": method, "sizes": size, **result}
+        save("latency (part)")
+
+    timed_so_far(latency(horizons, size, device, calls, warmup, graphs, timed_so_far))
     save("latency")
     holds = [s["holds"] for s in record["latency"]["speedups"] if "holds" in s]
     print(
