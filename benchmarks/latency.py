@@ -72,6 +72,7 @@ from rcp_modules.keys import camera_key, observation_key
 from rcp_modules.policy.cascade import RecursiveCascadePolicy
 from rcp_modules.policy.encoders import trunk_channels
 from rcp_modules.policy.presets import camera_settings, preset
+from rcp_modules.train.threads import configure_threads
 
 ROOT = Path(__file__).resolve().parents[1]
 OBS_SETS = ("state", "rgb", "rgb224")
@@ -171,7 +172,7 @@ def build_dp(horizon: int, sizes: list[str], out_dir: Path) -> tuple[dict[str, R
             noise = (1, graph.draws, horizon, ACTION_DIM)
             key = f"{model} | {{}} | state | {horizon}"
             runners[key.format(EAGER)], facts[key.format(EAGER)] = run, fact
-            runners[key.format(ORT)] = ort_runner(OnnxPolicy(path), arrays, noise)
+            runners[key.format(ORT)] = ort_runner(session(path), arrays, noise)
             facts[key.format(ORT)] = {**fact, "onnx": str(path)}
     return runners, facts
 
@@ -186,6 +187,11 @@ def graph_path(stem: Path, family: str, size: str, quantization: str | None = No
     parts = [family, *([] if size in ("base", SIZES["base"]) else [size])]
     parts += [quantization] if quantization else []
     return Path(f"{stem}_{'_'.join(parts)}.onnx")
+
+
+def session(path: Path) -> OnnxPolicy:
+    """An onnxruntime session on as many intra-op threads as torch has (``--threads``)."""
+    return OnnxPolicy(path, torch.get_num_threads())
 
 
 def ort_runner(runtime: OnnxPolicy, arrays: list[np.ndarray], noise: tuple | None = None) -> Runner:
@@ -221,12 +227,12 @@ def build(
         add(model, EAGER, run, **fact)
         if compiled:
             add(model, COMPILED, compiled_runner(policy, inputs), **fact)
-        add(model, ORT, ort_runner(OnnxPolicy(path), arrays), **fact, onnx=str(path))
+        add(model, ORT, ort_runner(session(path), arrays), **fact, onnx=str(path))
         if obs == "state":
             for runtime, name in ((ORT_INT8, INT8), (ORT_INT8_CHANNEL, INT8_PER_CHANNEL)):
                 int8 = graph_path(stem, "rcp", size, name)
                 quantize_int8(path, int8, **QUANTIZATION_ARGS[name], name=name)
-                run = ort_runner(OnnxPolicy(int8), arrays)
+                run = ort_runner(session(int8), arrays)
                 add(model, runtime, run, **fact, onnx=str(int8))
 
     raw, names, obs_dim = flat_inputs(obs)
@@ -245,7 +251,7 @@ def build(
         add(model, EAGER, run, **fact)
         if compiled:
             add(model, COMPILED, compiled_runner(act, raw), **fact)
-        add(model, ORT, ort_runner(OnnxPolicy(path), raw_arrays), **fact, onnx=str(path))
+        add(model, ORT, ort_runner(session(path), raw_arrays), **fact, onnx=str(path))
 
     return runners, facts
 
@@ -265,18 +271,20 @@ def batched_runners(out_dir: Path) -> dict[str, Runner]:
     for size in SIZES:
         policy = rcp_policy(2, "state", size)
         inputs = lambda batch, p=policy: random_observations(p, batch)  # noqa: E731
-        graphs[(f"RCP {size}", ORT)] = (OnnxPolicy(graph_path(stem, "rcp", size)), inputs)
+        graphs[(f"RCP {size}", ORT)] = (session(graph_path(stem, "rcp", size)), inputs)
         for runtime, name in ((ORT_INT8, INT8), (ORT_INT8_CHANNEL, INT8_PER_CHANNEL)):
-            session = OnnxPolicy(graph_path(stem, "rcp", size, name))
-            graphs[(f"RCP {size}", runtime)] = (session, inputs)
+            graphs[(f"RCP {size}", runtime)] = (
+                session(graph_path(stem, "rcp", size, name)),
+                inputs,
+            )
     for size in SIZES.values():
-        session = OnnxPolicy(graph_path(stem, "act", size))
-        graphs[(ACT_MODELS[size], ORT)] = (session, lambda batch: flat_inputs("state", batch)[0])
+        act_inputs = lambda batch: flat_inputs("state", batch)[0]  # noqa: E731
+        graphs[(ACT_MODELS[size], ORT)] = (session(graph_path(stem, "act", size)), act_inputs)
     runners = {}
     for batch in BATCHES:
-        for (model, runtime), (session, inputs) in graphs.items():
+        for (model, runtime), (runtime_session, inputs) in graphs.items():
             arrays = [x.numpy() for x in inputs(batch)]
-            runners[f"{model} | {runtime} | {batch}"] = ort_runner(session, arrays)
+            runners[f"{model} | {runtime} | {batch}"] = ort_runner(runtime_session, arrays)
     return runners
 
 
@@ -583,7 +591,13 @@ def main() -> None:
     parser.add_argument(
         "--compile", action="store_true", help="also time RCP and ACT under torch.compile"
     )
+    parser.add_argument(
+        "--threads", type=int, default=None,
+        help="torch threads (default: OMP_NUM_THREADS, else the cores idle at the start)",
+    )  # fmt: skip
     args = parser.parse_args()
+    threads_chosen = configure_threads(args.threads)
+    print(threads_chosen, flush=True)
     horizons = [16, 64] if args.quick else [4, 16, 64]
     obs_sets = args.obs or (["state"] if args.quick else list(OBS_SETS))
     extras = "state" in obs_sets and not args.quick  # DP's run and the batched run
@@ -614,7 +628,8 @@ def main() -> None:
         "machine": machine(),
         "torch": torch.__version__,
         "onnxruntime": onnxruntime.__version__,
-        "threads": torch.get_num_threads(),
+        "threads": torch.get_num_threads(),  # torch's and every onnxruntime session's
+        "threads_chosen": threads_chosen,
         "sgemm_peak_gflops": peak,
         "sgemm_peak_gflops_after": peak_after,
         "protocol": f"batch 1, random weights, dummy observations; {TIMING_PROTOCOL}",
