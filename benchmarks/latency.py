@@ -596,7 +596,7 @@ def main() -> None:
         help="torch threads (default: OMP_NUM_THREADS, else the cores idle at the start)",
     )  # fmt: skip
     args = parser.parse_args()
-    threads_chosen = configure_threads(args.threads)
+    threads_chosen = configure_threads(args.threads, "--threads")
     print(threads_chosen, flush=True)
     horizons = [16, 64] if args.quick else [4, 16, 64]
     obs_sets = args.obs or (["state"] if args.quick else list(OBS_SETS))

@@ -78,26 +78,29 @@ def busy_cores(cores: list[int], interval_s: float = SAMPLE_S) -> float:
 
 
 def choose_threads(
-    configured: int | None, environ: Mapping[str, str] = os.environ
+    configured: int | None,
+    environ: Mapping[str, str] = os.environ,
+    setting: str = "train.threads",
 ) -> tuple[int, str]:
-    """The run's torch threads and why (the module's rule)."""
+    """The run's torch threads and why (the module's rule); ``setting`` names the option that
+    sets ``configured``."""
     if configured is not None:
         if int(configured) < 1:
-            raise ValueError(f"train.threads={configured}: expected a positive count or null")
-        return int(configured), "train.threads"
+            raise ValueError(f"{setting}={configured}: expected a positive count or null")
+        return int(configured), setting
     if environ.get("OMP_NUM_THREADS", "").isdigit() and int(environ["OMP_NUM_THREADS"]) > 0:
         return int(environ["OMP_NUM_THREADS"]), "OMP_NUM_THREADS"
     cores = usable_cores()
     default, busy = physical_cores(cores), busy_cores(cores)
     threads = max(1, min(default, round(len(cores) - busy)))
-    why = f"{busy:.1f} of {len(cores)} cores busy when the run started; set train.threads to choose"
+    why = f"{busy:.1f} of {len(cores)} cores busy when the run started; set {setting} to choose"
     return threads, why
 
 
-def configure_threads(configured: int | None) -> str:
+def configure_threads(configured: int | None, setting: str = "train.threads") -> str:
     """Choose the run's threads (:func:`choose_threads`) and set ``OMP_NUM_THREADS`` for torch to
     read when it loads (or set them, where it has); the line the recipe prints."""
-    threads, why = choose_threads(configured)
+    threads, why = choose_threads(configured, setting=setting)
     os.environ["OMP_NUM_THREADS"] = str(threads)
     if "torch" in sys.modules:  # loaded already: too late for the environment
         sys.modules["torch"].set_num_threads(threads)
