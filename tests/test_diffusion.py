@@ -231,6 +231,18 @@ def test_it_acts_in_the_env_on_the_observation_history_its_windows_were_built_wi
     result = evaluate_policy(spec.to_dict(), policy.state_dict(), kwargs, ensembled, progress=False)
     assert result.n_episodes == 1 and result.lengths == [6]
 
+    # The policy's noise follows the episode's seed: seed 7 alone, or after seed 3, is the same.
+    shaped = {"task": "Lift", "horizon": 12, "reward_shaping": True}  # reaching: > 0 anywhere
+
+    def max_rewards(seeds):
+        torch.manual_seed(len(seeds))  # whatever state the generator was left in
+        return evaluate_policy(
+            spec.to_dict(), policy.state_dict(), shaped, evaluation, progress=False, seeds=seeds
+        ).max_rewards
+
+    alone, (third, after) = max_rewards([7]), max_rewards([3, 7])
+    assert alone == [after] and third != after
+
 
 def test_it_acts_through_onnxruntime_as_in_torch(tmp_path):
     """``eval.backend=onnx``: the unrolled chain acts, drawing its noise as eager does, so from

@@ -45,9 +45,11 @@ class EpisodeRunner:
         self.actor = make_actor()
 
     def run(self, seed: int, video_dir: Path | None = None) -> EpisodeOutcome:
-        """One episode from ``seed``; with ``video_dir`` and a camera, saves
+        """One episode from ``seed`` (the env's and torch's generators both seeded with it, so
+        that the episode is the same in any process and order); with ``video_dir`` and a camera, saves
         ``<video_dir>/episode_<seed>.mp4`` (the first camera's observation frames)."""
         self.env.set_seed(int(seed))
+        torch.manual_seed(int(seed))  # a sampling policy's draws (DP's noise) follow the seed too
         if hasattr(self.actor, "reset"):
             self.actor.reset()
         with torch.no_grad():
