@@ -8,17 +8,18 @@ import os
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from torch import Tensor, nn
 from torchrl.modules.models import ACTModel
 
 from rcp_modules.baselines.act import ACTPolicy
-from rcp_modules.deploy.onnx_export import (
-    export_graph,
-    random_observations,
+from rcp_modules.deploy.onnx_export import export_graph, random_observations
+from rcp_modules.deploy.onnx_parity import (
+    baseline_record,
+    batch1_latency,
+    max_abs_error,
+    parity_entry,
 )
-from rcp_modules.deploy.onnx_parity import baseline_record, batch1_latency, parity_entry
 from rcp_modules.keys import ACTION_CHUNK, flat_name
 
 __all__ = ["ACTChunk", "act_metadata", "export_act", "export_act_for_acting"]
@@ -79,15 +80,7 @@ def export_act_for_acting(
     path = export_act(policy, path)
     runtime = OnnxPolicy(path)
     observations = random_observations(policy, n_observations, torch.Generator().manual_seed(0))
-    with torch.inference_mode():
-        expected = policy(*observations).numpy()  # [N, chunk_size, A]
-    by_batch = {}
-    for batch in (1, 8):
-        errors = [
-            np.abs(runtime.run(*(x[i : i + batch].numpy() for x in observations)) - expected[i : i + batch]).max()
-            for i in range(0, n_observations, batch)
-        ]  # fmt: skip
-        by_batch[batch] = float(max(errors))
+    by_batch = max_abs_error(policy, runtime.run, observations, None)
     sources = {"random": {"n": n_observations, "max_abs_err_by_batch": by_batch}}
     return baseline_record(
         path,

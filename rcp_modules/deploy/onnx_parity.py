@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
 from rcp_modules.benchmarking import TIMING_PROTOCOL, interleaved_median_ms, machine
 from rcp_modules.deploy.onnx_export import (
@@ -46,14 +46,15 @@ __all__ = [
 
 
 def chunk_errors(
-    policy: RecursiveCascadePolicy,
+    policy: nn.Module,
     run_onnx: RunOnnx,
     observations: Sequence[Tensor],
-    depth: int,
+    depth: int | None,
     batch: int,
 ) -> np.ndarray:
-    """|onnxruntime - eager| of each raw chunk ``[N, k**depth, A]`` for ``observations``
-    (``in_keys`` order, ``[N, ...]``) run in batches of ``batch``.
+    """|onnxruntime - eager| of each raw chunk ``[N, rows, A]`` for ``observations``
+    (``in_keys`` order, ``[N, ...]``) run in batches of ``batch``; ``depth``: a cascade's
+    (``None``: a policy called on its observations alone, e.g. ACT).
 
     Each runtime runs all its batches in turn: interleaving them makes each one's idle worker
     threads spin against the other's.
@@ -62,16 +63,17 @@ def chunk_errors(
     n = observations[0].shape[0]
     batches = [[x[i : i + batch] for x in observations] for i in range(0, n, batch)]
     with torch.inference_mode():
-        expected = [policy(*inputs, depth=depth).numpy() for inputs in batches]
+        depth_kwarg = {} if depth is None else {"depth": depth}
+        expected = [policy(*inputs, **depth_kwarg).numpy() for inputs in batches]
     got = [run_onnx(*(x.numpy() for x in inputs)) for inputs in batches]
     return np.concatenate([np.abs(g - e) for g, e in zip(got, expected, strict=True)])
 
 
 def max_abs_error(
-    policy: RecursiveCascadePolicy,
+    policy: nn.Module,
     run_onnx: RunOnnx,
     observations: Sequence[Tensor],
-    depth: int,
+    depth: int | None,
     batch_sizes: Sequence[int] = (1, 8),
 ) -> dict[int, float]:
     """Largest |onnxruntime - eager| over ``observations`` (``in_keys`` order, ``[N, ...]``), per batch size."""

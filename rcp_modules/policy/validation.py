@@ -19,7 +19,7 @@ def _is_tracing() -> bool:
         or torch.onnx.is_in_onnx_export()
         or torch.compiler.is_compiling()
         or torch.compiler.is_exporting()
-        or (torch.cuda.is_available() and torch.cuda.is_current_stream_capturing())
+        or (torch.cuda.is_initialized() and torch.cuda.is_current_stream_capturing())
     )
 
 
