@@ -6,7 +6,9 @@
 Runs the checkpoint's policy with the run's execution (temporal ensembling by default) in the
 run's env on one seed, as the recipe's evaluation does, and prints every ``--every``-th step:
 the chosen observations (default: the end-effector, each object's position), robot 0's gripper
-opening and each arm's executed gripper command. With ``--shaped-reward`` the env computes
+opening and each arm's executed gripper command. A policy that reads several steps (Diffusion
+Policy) gets them as in the evaluation, and its observations print with every step it reads,
+oldest first. With ``--shaped-reward`` the env computes
 robosuite's shaped reward (``reward_shaping=True``; the policy does not see it), printed per step
 and as the episode's maximum: for a task whose shaping has stages (TwoArmHandover: grasp, lift,
 both arms holding, handed over) the furthest stage the episode reached.
@@ -16,15 +18,15 @@ from __future__ import annotations
 
 import argparse
 
-import torch
 from omegaconf import OmegaConf
 
 from rcp_modules.envs import RobosuiteEnv
 from rcp_modules.envs.robosuite_env import gripper_indices
 from rcp_modules.keys import ACTION, OBSERVATION
-from rcp_modules.train.acting import EvalConfig, add_decay_option, chosen_decay, executor
+from rcp_modules.train.acting import RUN_DECAY, EvalConfig, add_decay_option, make_chunk_actor
+from rcp_modules.train.checkpoint import load_checkpoint
+from rcp_modules.train.evaluation import EpisodeRunner, history_transforms
 from rcp_modules.train.run_config import env_kwargs
-from rcp_modules.train.spec import load_policy, make_actor
 
 
 def main() -> None:
@@ -38,24 +40,22 @@ def main() -> None:
     )
     add_decay_option(parser)
     args = parser.parse_args()
-    policy, payload = load_policy(args.checkpoint)
+    payload = load_checkpoint(args.checkpoint)
     cfg = OmegaConf.create(payload["config"])
     options = {k: v for k, v in payload["config"]["eval"].items() if v is not None}
     evaluation = EvalConfig(
         **{k: v for k, v in options.items() if k in EvalConfig.__dataclass_fields__}
     )
-    actor = executor(
-        make_actor(policy),
-        evaluation.execution,
-        policy.horizon,
-        chosen_decay(args.decay, evaluation.decay, policy.horizon),
-        evaluation.replan_every,
-    )
+    if args.decay != RUN_DECAY:
+        evaluation.decay = args.decay
     cfg.eval.reward_shaping = args.shaped_reward
-    env = RobosuiteEnv(**env_kwargs(cfg, evaluation=True))
-    env.set_seed(args.seed)
-    with torch.inference_mode():
-        rollout = env.rollout(env.horizon, actor, break_when_any_done=True)
+    runner = EpisodeRunner(
+        lambda: RobosuiteEnv(**env_kwargs(cfg, evaluation=True)),
+        lambda: make_chunk_actor(payload["spec"], payload["model"], evaluation, None, threads=None),
+        history_transforms(payload["spec"]),
+    )
+    rollout = runner.rollout(args.seed)
+    env = runner.env.base_env
     obs = rollout[OBSERVATION]
     objects = [o.name for o in env.robosuite_env.model.mujoco_objects]
     keys = args.keys or ["robot0_eef_pos", *(f"{o}_pos" for o in objects if f"{o}_pos" in obs)]
@@ -76,7 +76,7 @@ def main() -> None:
         if args.shaped_reward:
             line += f" reward {reward[t].item():.3f}"
         print(line)
-    env.close()
+    runner.close()
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 from omegaconf import OmegaConf
 
+from rcp_modules.baselines.diffusion import diffusion_preset
 from rcp_modules.policy.presets import preset
 from rcp_modules.train.checkpoint import save_checkpoint
 from rcp_modules.train.spec import PolicySpec
@@ -17,18 +18,22 @@ SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "trace_episode.py"
 STATE = {"robot0_eef_pos": 3, "robot0_gripper_qpos": 2, "object-state": 10}
 
 
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory) -> Path:
+def lift_checkpoint(directory: Path, spec: PolicySpec) -> Path:
     """A random-weight Lift state policy in the recipe's checkpoint layout, evaluated for 12 steps."""
     config = OmegaConf.to_container(load_to_onnx_cli().recipe_config("Lift", "small", "state"))
     config["env"]["proprio_keys"] = ["robot0_eef_pos", "robot0_gripper_qpos"]
     config["eval"]["horizon"] = 12
-    model = preset("small", depth=2, embed_dim=32, num_heads=4, num_blocks=2, encoder_layers=1)
-    spec = PolicySpec(model=model.to_dict(), action_dim=8, state=STATE)
-    path = tmp_path_factory.mktemp("run") / "checkpoint.pt"
+    path = directory / "checkpoint.pt"
     policy = spec.build()
     save_checkpoint(path, {"spec": spec.to_dict(), "model": policy.state_dict(), "config": config})
     return path
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory) -> Path:
+    model = preset("small", depth=2, embed_dim=32, num_heads=4, num_blocks=2, encoder_layers=1)
+    spec = PolicySpec(model=model.to_dict(), action_dim=8, state=STATE)
+    return lift_checkpoint(tmp_path_factory.mktemp("rcp"), spec)
 
 
 def trace(checkpoint: Path, *options: str, monkeypatch, capsys) -> list[str]:
@@ -57,3 +62,22 @@ def test_trace_without_the_flag_prints_no_reward(checkpoint, monkeypatch, capsys
     lines = trace(checkpoint, monkeypatch=monkeypatch, capsys=capsys)
     assert lines[0] == "seed 2000000: failure after 12 steps"
     assert len(lines) == 4 and not any("reward" in line for line in lines)
+
+
+def test_trace_runs_a_policy_of_observation_history(tmp_path, monkeypatch, capsys):
+    """Diffusion Policy reads two steps of each observation: the trace acts as the evaluation does,
+    each key's steps concatenated, oldest first."""
+    config = diffusion_preset(
+        "small",
+        down_dims=(16, 32),
+        step_embed_dim=16,
+        horizon=8,
+        n_action_steps=4,
+        sampler="ddim",
+        inference_steps=2,
+    )
+    spec = PolicySpec(config.to_dict(), 8, {k: 2 * n for k, n in STATE.items()}, policy="dp")
+    lines = trace(lift_checkpoint(tmp_path, spec), monkeypatch=monkeypatch, capsys=capsys)
+    assert lines[0] == "seed 2000000: failure after 12 steps"
+    first = re.search(r"robot0_eef_pos \[([^]]*)\]", lines[1]).group(1).split(", ")
+    assert len(first) == 6 and first[:3] == first[3:]  # the reset step repeated

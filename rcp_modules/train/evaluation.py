@@ -7,6 +7,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import torch
+from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import CatFrames, Compose, InitTracker, Transform, TransformedEnv
 from tqdm import tqdm
@@ -44,18 +45,20 @@ class EpisodeRunner:
         )
         self.actor = make_actor()
 
-    def run(self, seed: int, video_dir: Path | None = None) -> EpisodeOutcome:
-        """One episode from ``seed`` (the env's and torch's generators both seeded with it, so
-        that the episode is the same in any process and order); with ``video_dir`` and a camera, saves
-        ``<video_dir>/episode_<seed>.mp4`` (the first camera's observation frames)."""
+    def rollout(self, seed: int) -> TensorDict:
+        """The episode from ``seed``, step by step (the env's and torch's generators both
+        seeded with it, so that the episode is the same in any process and order)."""
         self.env.set_seed(int(seed))
         torch.manual_seed(int(seed))  # a sampling policy's draws (DP's noise) follow the seed too
         if hasattr(self.actor, "reset"):
             self.actor.reset()
         with torch.no_grad():
-            rollout = self.env.rollout(
-                self.env.base_env.horizon, self.actor, break_when_any_done=True
-            )
+            return self.env.rollout(self.env.base_env.horizon, self.actor, break_when_any_done=True)
+
+    def run(self, seed: int, video_dir: Path | None = None) -> EpisodeOutcome:
+        """One episode from ``seed`` (:meth:`rollout`); with ``video_dir`` and a camera, saves
+        ``<video_dir>/episode_<seed>.mp4`` (the first camera's observation frames)."""
+        rollout = self.rollout(seed)
         if video_dir is not None and self.camera is not None:
             frames = torch.cat(
                 [rollout[OBSERVATION, self.camera], rollout["next", OBSERVATION, self.camera][-1:]]
