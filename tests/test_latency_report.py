@@ -1,11 +1,9 @@
-"""benchmarks/latency.py's ratio table (baseline over RCP in each runtime, and in FLOPs) and
-Diffusion Policy's goals."""
+"""The latency benchmark's report (rcp_modules.deploy.latency_report): the ratio table (baseline
+over RCP in each runtime, and in FLOPs), each row's FLOP bound and the goals read from rows."""
 
 import pytest
 
-from tests.helpers import load_script
-
-latency = load_script("benchmarks/latency.py")
+from rcp_modules.deploy import latency_report as latency
 
 
 def row(ms: float, flops: int | None = None) -> dict:
@@ -76,17 +74,21 @@ def test_dp_goals_divide_the_paper_size_chains_by_rcp_base_at_h16():
 
 
 def test_every_row_gets_its_flop_bound_and_the_goals_read_it():
-    rows = {
-        "RCP base | onnxruntime | state | 16": row(4.0, 400_000_000),
-        "RCP base | torch compile | state | 16": row(10.0, 400_000_000),
-        "RCP base | onnxruntime int8 | state | 16": row(2.0, 400_000_000),
-        "ACT | onnxruntime | state | 16": row(10.0, 1_100_000_000),
+    timed = {
+        "RCP base | onnxruntime | state | 16": row(4.0),
+        "RCP base | torch compile | state | 16": row(10.0),
+        "RCP base | onnxruntime int8 | state | 16": row(2.0),
+        "ACT | onnxruntime | state | 16": row(10.0),
         "RCP base | onnxruntime | state | 64": row(20.0),
         "ACT | onnxruntime | state | 64": row(45.0),
     }
-    latency.with_bounds(rows, peak=200.0)  # GFLOP/s: 400 MFLOP take 2 ms at the peak
-    assert rows["RCP base | onnxruntime | state | 16"]["bound_ms"] == pytest.approx(2.0)
-    assert rows["RCP base | onnxruntime | state | 16"]["share_of_bound"] == pytest.approx(0.5)
+    facts = {key: {"params": 1} for key in timed}
+    for key in list(timed)[:4]:
+        facts[key]["flops"] = 1_100_000_000 if key.startswith("ACT") else 400_000_000
+    rows = latency.timed_rows(timed, facts, peak=200.0)  # GFLOP/s: 400 MFLOP take 2 ms at it
+    fp32 = rows["RCP base | onnxruntime | state | 16"]
+    assert fp32["bound_ms"] == pytest.approx(2.0) and fp32["share_of_bound"] == pytest.approx(0.5)
+    assert fp32["gflops"] == pytest.approx(100.0) and fp32["ms_per_action"] == pytest.approx(0.25)
     assert "bound_ms" not in rows["RCP base | onnxruntime | state | 64"]  # no FLOP count
     measured = {goal: (value, holds) for goal, value, holds in latency.goals(rows)}
     assert measured == {
@@ -105,13 +107,21 @@ def test_every_row_gets_its_flop_bound_and_the_goals_read_it():
             True,
         ),
     }
-    table = "\n".join(
-        latency.rows_table(
-            {k: {**v, "ms_per_action": 1, "hz_per_chunk": 1, "params": 1} for k, v in rows.items()},
-            200.0,
-        )
-    )
     (line,) = [
-        x for x in table.splitlines() if x.startswith("| RCP base | onnxruntime | state | 16 ")
+        x
+        for x in latency.rows_table(rows, 200.0)
+        if x.startswith("| RCP base | onnxruntime | state | 16 ")
     ]
     assert line.endswith("| 2.00 |")  # the bound, last
+    goals = [{"goal": g, "measured": m, "holds": ok} for g, m, ok in latency.goals(rows)]
+    table = latency.goals_table(goals)
+    assert "| RCP base onnxruntime state H=16 >= 50% of its FLOP bound | 50.0% | yes |" in table
+    assert any(x.endswith("| 2.25x | no |") for x in table)
+
+
+def test_the_batched_table_has_a_column_per_batch():
+    batched = {
+        f"RCP base | onnxruntime | {b}": {"chunks_per_s": rate}
+        for b, rate in zip(latency.BATCHES, (100.0, 500.0, 2000.0), strict=True)
+    }
+    assert latency.batched_table(batched)[-1] == "| RCP base | onnxruntime | 100 | 500 | 2000 |"
