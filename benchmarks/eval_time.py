@@ -19,33 +19,37 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from hydra.utils import get_method
 from omegaconf import OmegaConf
 
+from rcp_modules.baselines.registry import family_of
 from rcp_modules.benchmarking import machine, markdown_table
 from rcp_modules.envs import RobosuiteEnv
 from rcp_modules.train.acting import EvalConfig, make_chunk_actor
-from rcp_modules.train.checkpoint import load_checkpoint
 from rcp_modules.train.episode_timing import time_episodes
 from rcp_modules.train.evaluation import EpisodeRunner, history_transforms
-from rcp_modules.train.run_config import env_kwargs
-from rcp_modules.train.spec import PolicySpec, load_policy
+from rcp_modules.train.run_config import env_kwargs, eval_config
+from rcp_modules.train.spec import load_policy
 from rcp_modules.train.threads import configure_threads
 
 BACKENDS = ("torch", "onnx", "compile")
 
 
-def evaluation_config(payload: dict, backend: str) -> EvalConfig:
-    """The run's own ``eval`` settings, acting on ``backend``."""
-    options = {k: v for k, v in payload["config"]["eval"].items() if v is not None}
-    fields = {k: v for k, v in options.items() if k in EvalConfig.__dataclass_fields__}
-    fields.update(
-        backend="torch" if backend == "compile" else backend, compile=backend == "compile"
+def evaluation_config(cfg, backend: str) -> EvalConfig:
+    """The run's own ``eval`` settings (:func:`eval_config`), acting on ``backend`` in this
+    process."""
+    compiled = backend == "compile"
+    return replace(
+        eval_config(cfg),
+        backend="torch" if compiled else backend,
+        compile=compiled,
+        workers=1,
+        quantize=None,
+        video=False,
     )
-    fields.update(workers=1, quantize=None, video=False)
-    return EvalConfig(**fields)
 
 
 def main() -> None:
@@ -58,19 +62,19 @@ def main() -> None:
     parser.add_argument("--out-dir", type=Path, default=Path("outputs/eval_time"))
     args = parser.parse_args()
     print(configure_threads(args.threads, "--threads"), flush=True)
-    payload = load_checkpoint(args.checkpoint)
+    policy, payload = load_policy(args.checkpoint)
     cfg = OmegaConf.create(payload["config"])
-    family = PolicySpec(**payload["spec"]).family
+    family = family_of(policy)
     args.out_dir.mkdir(parents=True, exist_ok=True)
     onnx_path = args.out_dir / "policy.onnx"
     if "onnx" in args.backends:
         if family.onnx_export is None:
             parser.error(f"--backends onnx: {family.name.upper()} policies have no ONNX export")
-        get_method(family.onnx_export)(load_policy(args.checkpoint)[0], onnx_path, None)
+        get_method(family.onnx_export)(policy, onnx_path, None)
     seeds = [args.seed_offset + i for i in range(args.episodes)]
     rows, records = [], {}
     for backend in args.backends:
-        config = evaluation_config(payload, backend)
+        config = evaluation_config(cfg, backend)
         runner = EpisodeRunner(
             lambda: RobosuiteEnv(**env_kwargs(cfg, evaluation=True)),
             lambda c=config: make_chunk_actor(

@@ -17,16 +17,17 @@ both arms holding, handed over) the furthest stage the episode reached.
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 
 from omegaconf import OmegaConf
 
 from rcp_modules.envs import RobosuiteEnv
 from rcp_modules.envs.robosuite_env import gripper_indices
 from rcp_modules.keys import ACTION, OBSERVATION
-from rcp_modules.train.acting import RUN_DECAY, EvalConfig, add_decay_option, make_chunk_actor
+from rcp_modules.train.acting import RUN_DECAY, add_decay_option, make_chunk_actor
 from rcp_modules.train.checkpoint import load_checkpoint
 from rcp_modules.train.evaluation import EpisodeRunner, history_transforms
-from rcp_modules.train.run_config import env_kwargs
+from rcp_modules.train.run_config import env_kwargs, eval_config
 
 
 def main() -> None:
@@ -42,12 +43,9 @@ def main() -> None:
     args = parser.parse_args()
     payload = load_checkpoint(args.checkpoint)
     cfg = OmegaConf.create(payload["config"])
-    options = {k: v for k, v in payload["config"]["eval"].items() if v is not None}
-    evaluation = EvalConfig(
-        **{k: v for k, v in options.items() if k in EvalConfig.__dataclass_fields__}
-    )
+    evaluation = replace(eval_config(cfg), backend="torch", quantize=None, compile=False)
     if args.decay != RUN_DECAY:
-        evaluation.decay = args.decay
+        evaluation = replace(evaluation, decay=args.decay)
     cfg.eval.reward_shaping = args.shaped_reward
     runner = EpisodeRunner(
         lambda: RobosuiteEnv(**env_kwargs(cfg, evaluation=True)),

@@ -7,7 +7,6 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from rcp_modules.keys import SUCCESS
 from rcp_modules.train.evaluation import EpisodeRunner
 
 __all__ = ["EpisodeTiming", "time_episodes"]
@@ -38,24 +37,21 @@ class EpisodeTiming:
 
 
 def time_episodes(runner: EpisodeRunner, seeds: Sequence[int]) -> EpisodeTiming:
-    """Run the episode of each seed (:meth:`EpisodeRunner.rollout`), timing the actor's calls."""
-    actor, calls = runner.actor, []
-    forward = actor.forward
-
-    def timed_forward(*args, **kwargs):
-        start = time.perf_counter()
-        out = forward(*args, **kwargs)
-        calls.append(time.perf_counter() - start)
-        return out
-
-    actor.forward = timed_forward
-    steps = successes = 0
+    """Run the episode of each seed (:meth:`EpisodeRunner.run`), timing the actor's calls with
+    forward hooks, removed afterwards."""
+    starts, calls = [], []
+    hooks = [
+        runner.actor.register_forward_pre_hook(lambda *_: starts.append(time.perf_counter())),
+        runner.actor.register_forward_hook(
+            lambda *_: calls.append(time.perf_counter() - starts.pop())
+        ),
+    ]
     start = time.perf_counter()
     try:
-        for seed in seeds:
-            rollout = runner.rollout(seed)
-            steps += rollout.shape[0]
-            successes += bool(rollout["next", SUCCESS].any())
+        outcomes = [runner.run(seed) for seed in seeds]
     finally:
-        del actor.forward  # the instance attribute goes; the class's forward is back
-    return EpisodeTiming(len(seeds), steps, successes, time.perf_counter() - start, sum(calls))
+        for hook in hooks:
+            hook.remove()
+    wall = time.perf_counter() - start
+    steps, successes = sum(o.length for o in outcomes), sum(o.success for o in outcomes)
+    return EpisodeTiming(len(seeds), steps, successes, wall, sum(calls))
